@@ -1,0 +1,1 @@
+"""Benchmarks: each prints figures and returns them as a dict (``handover bench ...``)."""

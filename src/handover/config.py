@@ -1,0 +1,146 @@
+"""Service settings: TOML files validated by pydantic when loaded.
+
+Every settings file names its ``service`` kind; ``handover run FILE`` picks the service from it.
+A bare instance name (``handover run fusion``) uses that instance's built-in settings, which are
+the same as ``services/<name>/config.toml`` in the repository (a test keeps them equal).
+Unknown keys are errors, and every error names the file and the field.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from handover.transport.zenoh_config import ZenohSettings
+
+__all__ = [
+    "ConfigError",
+    "ServiceSettings",
+    "apply_overrides",
+    "format_validation_error",
+    "load_settings",
+    "parse_override",
+    "register_service",
+    "registered_instances",
+    "registered_services",
+]
+
+S = TypeVar("S", bound="ServiceSettings")
+
+
+class ConfigError(ValueError):
+    """A settings file or override is invalid; the message says where and why."""
+
+
+class ServiceSettings(BaseModel):
+    """Fields every service has. Subclasses add theirs and set ``service``'s literal."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    service: str
+    #: Instance name: used in health and liveliness keys (``kinect_top``, ``fusion``...).
+    name: str = Field(pattern=r"^[a-z][a-z0-9_\-]{0,63}$")
+    log_level: str = Field(default="INFO", pattern=r"^(DEBUG|INFO|WARNING|ERROR)$")
+    zenoh: ZenohSettings = Field(default_factory=ZenohSettings)
+
+
+_SERVICES: dict[str, tuple[type[ServiceSettings], Callable[..., Any]]] = {}
+_INSTANCES: dict[str, dict[str, Any]] = {}
+
+
+def register_service(
+    kind: str,
+    settings_cls: type[ServiceSettings],
+    runner: Callable[..., Any],
+    instances: Mapping[str, Mapping[str, Any]] | None = None,
+) -> None:
+    """Make ``kind`` runnable; ``instances`` are named built-in settings (name -> fields)."""
+    _SERVICES[kind] = (settings_cls, runner)
+    for name, fields in (instances or {}).items():
+        _INSTANCES[name] = {"service": kind, "name": name, **fields}
+
+
+def registered_services() -> dict[str, tuple[type[ServiceSettings], Callable[..., Any]]]:
+    return dict(_SERVICES)
+
+
+def registered_instances() -> dict[str, dict[str, Any]]:
+    return {k: dict(v) for k, v in _INSTANCES.items()}
+
+
+def format_validation_error(exc: ValidationError, source: str) -> str:
+    lines = [f"{source}: invalid settings ({exc.error_count()} error(s))"]
+    for err in exc.errors(include_url=False):
+        where = ".".join(str(p) for p in err["loc"]) or "<root>"
+        lines.append(f"  {where}: {err['msg']}")
+    return "\n".join(lines)
+
+
+def parse_override(item: str) -> tuple[list[str], Any]:
+    """``a.b=value`` with ``value`` parsed as a TOML value (bare words are strings)."""
+    path, sep, raw = item.partition("=")
+    if not sep or not path.strip():
+        raise ConfigError(f"--set expects KEY=VALUE (e.g. fusion.method=kalman), got {item!r}")
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return [p for p in path.strip().split(".") if p], value
+
+
+def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+    out = _deep_copy(data)
+    for item in overrides:
+        path, value = parse_override(item)
+        node = out
+        for p in path[:-1]:
+            nxt = node.setdefault(p, {})
+            if not isinstance(nxt, dict):
+                raise ConfigError(f"--set {item!r}: {p!r} is not a table")
+            node = nxt
+        node[path[-1]] = value
+    return out
+
+
+def _deep_copy(d: Mapping[str, Any]) -> dict[str, Any]:
+    return {k: _deep_copy(v) if isinstance(v, Mapping) else v for k, v in d.items()}
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such settings file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+
+
+def load_settings(
+    source: str | Path, overrides: Sequence[str] = ()
+) -> tuple[ServiceSettings, Callable[..., Any]]:
+    """Settings (validated) and the runner of their service, from a file or instance name."""
+    src = str(source)
+    if src in _INSTANCES and not Path(src).exists():
+        data = dict(_INSTANCES[src])
+        label = f"built-in settings {src!r}"
+    else:
+        path = Path(src)
+        if not path.suffix and not path.exists():
+            valid = ", ".join(sorted(_INSTANCES)) or "(none registered)"
+            raise ConfigError(f"{src!r} is neither a settings file nor an instance; instances: {valid}")
+        data = _read_toml(path)
+        label = str(path)
+    data = apply_overrides(data, overrides)
+    kind = data.get("service")
+    if kind not in _SERVICES:
+        valid = ", ".join(sorted(_SERVICES))
+        raise ConfigError(f"{label}: 'service' must be one of {valid}; got {kind!r}")
+    cls, runner = _SERVICES[kind]
+    try:
+        return cls.model_validate(data), runner
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(exc, label)) from None

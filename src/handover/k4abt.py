@@ -1,0 +1,81 @@
+"""Azure Kinect Body Tracking (K4ABT) conventions: joint order, confidence levels, frames.
+
+Positions in a body frame are in the depth camera frame: +x right, +y down, +z forward
+(K4A convention), converted from the SDK's millimetres to metres. Orientations are unit
+quaternions w, x, y, z. Left and right are the tracked person's anatomical sides.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+__all__ = [
+    "JOINT_NAMES",
+    "NUM_JOINTS",
+    "Confidence",
+    "Joint",
+    "HAND_JOINTS",
+    "joint_index",
+]
+
+
+class Joint(IntEnum):
+    PELVIS = 0
+    SPINE_NAVEL = 1
+    SPINE_CHEST = 2
+    NECK = 3
+    CLAVICLE_LEFT = 4
+    SHOULDER_LEFT = 5
+    ELBOW_LEFT = 6
+    WRIST_LEFT = 7
+    HAND_LEFT = 8
+    HANDTIP_LEFT = 9
+    THUMB_LEFT = 10
+    CLAVICLE_RIGHT = 11
+    SHOULDER_RIGHT = 12
+    ELBOW_RIGHT = 13
+    WRIST_RIGHT = 14
+    HAND_RIGHT = 15
+    HANDTIP_RIGHT = 16
+    THUMB_RIGHT = 17
+    HIP_LEFT = 18
+    KNEE_LEFT = 19
+    ANKLE_LEFT = 20
+    FOOT_LEFT = 21
+    HIP_RIGHT = 22
+    KNEE_RIGHT = 23
+    ANKLE_RIGHT = 24
+    FOOT_RIGHT = 25
+    HEAD = 26
+    NOSE = 27
+    EYE_LEFT = 28
+    EAR_LEFT = 29
+    EYE_RIGHT = 30
+    EAR_RIGHT = 31
+
+
+class Confidence(IntEnum):
+    """``k4abt_joint_confidence_level_t``: LOW means occluded and predicted by the tracker."""
+
+    NONE = 0
+    LOW = 1
+    MEDIUM = 2
+    HIGH = 3
+
+
+NUM_JOINTS = len(Joint)
+JOINT_NAMES: tuple[str, ...] = tuple(j.name for j in Joint)
+
+#: Per side, the joints that describe a hand: (hand, wrist, thumb, hand tip).
+HAND_JOINTS: dict[str, tuple[Joint, Joint, Joint, Joint]] = {
+    "left": (Joint.HAND_LEFT, Joint.WRIST_LEFT, Joint.THUMB_LEFT, Joint.HANDTIP_LEFT),
+    "right": (Joint.HAND_RIGHT, Joint.WRIST_RIGHT, Joint.THUMB_RIGHT, Joint.HANDTIP_RIGHT),
+}
+
+
+def joint_index(name: str) -> int:
+    """Index of a joint by its K4ABT name (case-insensitive)."""
+    try:
+        return int(Joint[name.upper()])
+    except KeyError:
+        raise ValueError(f"unknown joint {name!r}; valid joints: {', '.join(JOINT_NAMES)}") from None

@@ -1,0 +1,1 @@
+"""MCAP logs: writing (recorder), reading (replay, export, scoring) and well-known names."""

@@ -1,0 +1,52 @@
+"""Fused hand estimates (``handover/fusion/hands``)."""
+
+from __future__ import annotations
+
+from typing import Literal, Self
+
+from pydantic import Field, model_validator
+
+from handover.msgs.base import Message, NonNegInt, SensorId, TimeNs, array_field
+
+__all__ = ["FusedHands", "HandEstimate", "PalmMode"]
+
+PalmMode = Literal["up", "down", "unknown"]
+
+
+class HandEstimate(Message):
+    """One hand after fusion, in the robot frame (x forward, y left, z up, metres)."""
+
+    position_in_robot_m: array_field("float64", 3, bound=20.0)  # type: ignore[valid-type]
+    #: 3×3 position covariance (m²) for methods that estimate it (``kalman``), else None.
+    covariance_m2: array_field("float64", 3, 3, bound=100.0) | None = None  # type: ignore[valid-type]
+    #: Eq. 3 confidence per sensor, in the order of ``FusedHands.sensor_ids``.
+    weights: array_field("float64", None, lo=0.0, hi=1.0, max_len=16)  # type: ignore[valid-type]
+    #: Eq. 3 existence term per sensor: no frame, no body, or a repeated hand.
+    occluded: array_field("bool", None, max_len=16)  # type: ignore[valid-type]
+    #: Sensor's newest frame older than the staleness limit.
+    stale: array_field("bool", None, max_len=16)  # type: ignore[valid-type]
+    palm_mode: PalmMode = "unknown"
+    #: Trackable: the best sensor weight exceeds the threshold (0.5, SPEC §2).
+    valid: bool = False
+
+
+class FusedHands(Message):
+    schema_name = "handover.FusedHands"
+
+    seq: NonNegInt
+    #: Host time the estimate refers to (the aligned sensor capture time).
+    stamp_ns: TimeNs
+    #: Host time of publication; ``host_time_ns - stamp_ns`` is the fusion's age at output.
+    host_time_ns: TimeNs
+    method: str = Field(pattern=r"^[a-z_]{1,32}$")
+    sensor_ids: tuple[SensorId, ...] = Field(min_length=1, max_length=16)
+    left: HandEstimate
+    right: HandEstimate
+
+    @model_validator(mode="after")
+    def _per_sensor_lengths(self) -> Self:
+        n = len(self.sensor_ids)
+        for side in (self.left, self.right):
+            if not (len(side.weights) == len(side.occluded) == len(side.stale) == n):
+                raise ValueError(f"per-sensor arrays must have {n} entries (one per sensor_id)")
+        return self

@@ -1,0 +1,1 @@
+"""Operator tools: router, monitor, echo, e-stop."""

@@ -1,0 +1,104 @@
+"""``handover monitor``: a live terminal view of the bus, for a laptop in client mode."""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import TextIO
+
+from handover import codec
+from handover.keys import FUSED_HANDS, PLANNER_STATUS, key_info_for
+from handover.msgs import FusedHands, PlannerStatus
+from handover.transport.bus import Bus, RawSample
+
+__all__ = ["KeyStats", "Monitor"]
+
+
+@dataclass
+class KeyStats:
+    count: int = 0
+    bytes_last: int = 0
+    last_recv_ns: int = 0
+    recent: deque[int] = field(default_factory=lambda: deque(maxlen=256))
+
+    def rate_hz(self, now_ns: int, window_s: float = 2.0) -> float:
+        lo = now_ns - int(window_s * 1e9)
+        n = sum(1 for t in self.recent if t >= lo)
+        return n / window_s
+
+
+class Monitor:
+    def __init__(self, bus: Bus, keyexpr: str = "handover/**") -> None:
+        self._lock = threading.Lock()
+        self.keys: dict[str, KeyStats] = {}
+        self.alive: dict[str, bool] = {}
+        self.hands: FusedHands | None = None
+        self.planner: PlannerStatus | None = None
+        self.bad = 0
+        bus.subscribe(keyexpr, None, mode="latest", depth=1, wake=False, on_sample=self._on)
+        bus.watch_alive(self._on_alive)
+
+    def _on_alive(self, name: str, up: bool) -> None:
+        with self._lock:
+            self.alive[name] = up
+
+    def _on(self, s: RawSample) -> None:
+        with self._lock:
+            st = self.keys.setdefault(s.key, KeyStats())
+            st.count += 1
+            st.bytes_last = len(s.payload)
+            st.last_recv_ns = s.recv_ns
+            st.recent.append(s.recv_ns)
+        try:
+            if s.key == FUSED_HANDS:
+                self.hands = codec.decode(FusedHands, s.payload)
+            elif s.key == PLANNER_STATUS:
+                self.planner = codec.decode(PlannerStatus, s.payload)
+        except codec.DecodeError:
+            self.bad += 1
+
+    def render(self, now_ns: int | None = None) -> str:
+        now = now_ns or time.time_ns()
+        lines = [f"handover monitor  {time.strftime('%H:%M:%S')}", ""]
+        lines.append(f"{'key':44} {'rate Hz':>8} {'age ms':>8} {'bytes':>7} {'type':>16}")
+        with self._lock:
+            items = sorted(self.keys.items())
+            alive = dict(self.alive)
+        for k, st in items:
+            info = key_info_for(k)
+            typ = info.message.__name__ if info and info.message else "?"
+            age = (now - st.last_recv_ns) / 1e6
+            lines.append(f"{k[:44]:44} {st.rate_hz(now):8.1f} {age:8.0f} {st.bytes_last:7d} {typ:>16}")
+        lines.append("")
+        up = [n for n, a in sorted(alive.items()) if a]
+        down = [n for n, a in sorted(alive.items()) if not a]
+        lines.append("alive: " + (", ".join(up) or "-") + ("   gone: " + ", ".join(down) if down else ""))
+        h = self.hands
+        if h is not None:
+            lines.append(f"fusion ({h.method}):")
+            for side, est in (("left", h.left), ("right", h.right)):
+                w = "  ".join(f"{sid}={wt:.2f}{'*' if o else ''}{'(stale)' if st_ else ''}"
+                              for sid, wt, o, st_ in zip(h.sensor_ids, est.weights, est.occluded,
+                                                         est.stale, strict=True))
+                p = est.position_in_robot_m
+                lines.append(f"  {side:5} valid={est.valid!s:5} palm={est.palm_mode:7} "
+                             f"p=({p[0]:+.3f},{p[1]:+.3f},{p[2]:+.3f})  w: {w}")
+        pl = self.planner
+        if pl is not None:
+            lines.append(f"planner: {pl.state} leader={pl.leader} palm={pl.palm_mode} "
+                         f"err={pl.delivery_error_m:.3f} m  {pl.reason}")
+        if self.bad:
+            lines.append(f"undecodable samples: {self.bad}")
+        return "\n".join(lines)
+
+    def run(self, stop: threading.Event, out: TextIO = sys.stdout, period_s: float = 1.0,
+            clear: bool = True) -> None:
+        while not stop.wait(period_s):
+            text = self.render()
+            if clear:
+                out.write("\x1b[H\x1b[2J")
+            out.write(text + "\n")
+            out.flush()

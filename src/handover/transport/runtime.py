@@ -1,0 +1,212 @@
+"""Service lifecycle shared by every service: signals, rate loop, health, systemd notify.
+
+A service is a class with ``step(now_ns)``; :func:`run_service` declares its liveliness token,
+tells systemd it is ready, then calls ``step`` at the service's rate, and earlier whenever a
+subscribed sample arrives (``Bus.wake``), so event-driven stages add no rate-loop latency.
+SIGINT/SIGTERM stop the loop within one period (and in any case within a second).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import socket
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from types import FrameType
+from typing import Protocol
+
+from handover.keys import HEALTH, key
+from handover.msgs import Health
+from handover.transport.bus import Bus
+
+__all__ = [
+    "LoopStats",
+    "RateLoop",
+    "Service",
+    "SystemdNotifier",
+    "install_stop_signals",
+    "run_service",
+]
+
+log = logging.getLogger(__name__)
+
+
+class SystemdNotifier:
+    """``sd_notify`` over ``$NOTIFY_SOCKET``; a no-op when not started by systemd."""
+
+    def __init__(self, env: dict[str, str] | None = None) -> None:
+        e = os.environ if env is None else env
+        addr = e.get("NOTIFY_SOCKET", "")
+        self._sock: socket.socket | None = None
+        self._addr = ""
+        if addr:
+            self._addr = "\0" + addr[1:] if addr.startswith("@") else addr
+            self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        usec = e.get("WATCHDOG_USEC", "")
+        # Ping at half the watchdog period, as sd_watchdog_enabled(3) recommends.
+        self.watchdog_period_s = int(usec) / 2e6 if usec.isdigit() and int(usec) > 0 else None
+        self._last_ping = 0.0
+
+    @property
+    def enabled(self) -> bool:
+        return self._sock is not None
+
+    def notify(self, state: str) -> None:
+        if self._sock is None:
+            return
+        try:
+            self._sock.sendto(state.encode(), self._addr)
+        except OSError as exc:
+            log.warning("sd_notify(%s) failed: %s", state, exc)
+
+    def ready(self, status: str = "") -> None:
+        self.notify("READY=1" + (f"\nSTATUS={status}" if status else ""))
+
+    def stopping(self) -> None:
+        self.notify("STOPPING=1")
+
+    def watchdog(self, now_s: float) -> None:
+        if self.watchdog_period_s is not None and now_s - self._last_ping >= self.watchdog_period_s:
+            self._last_ping = now_s
+            self.notify("WATCHDOG=1")
+
+
+@dataclass
+class LoopStats:
+    ticks: int = 0
+    overruns: int = 0
+    max_step_s: float = 0.0
+    #: Exponentially averaged achieved rate.
+    rate_hz: float = 0.0
+    _last: float = field(default=0.0, repr=False)
+
+
+class RateLoop:
+    """Wait for the next tick of a fixed rate, or earlier when ``wake`` is set.
+
+    A step that overruns its period is counted; the schedule then restarts from now instead
+    of trying to catch up with a burst of late ticks.
+    """
+
+    def __init__(self, rate_hz: float, wake: threading.Event | None = None) -> None:
+        if not rate_hz > 0:
+            raise ValueError(f"rate must be > 0 Hz, got {rate_hz}")
+        self.period_s = 1.0 / rate_hz
+        self.wake = wake
+        self.stats = LoopStats()
+        self._next = time.monotonic()
+        self._step_started = 0.0
+
+    def begin_step(self) -> None:
+        self._step_started = time.monotonic()
+
+    def end_step(self) -> None:
+        now = time.monotonic()
+        dt = now - self._step_started
+        self.stats.max_step_s = max(self.stats.max_step_s, dt)
+        if dt > self.period_s:
+            self.stats.overruns += 1
+
+    def wait(self, stop: threading.Event) -> bool:
+        """Block until the next tick (True) or until ``stop`` is set (False)."""
+        now = time.monotonic()
+        if now >= self._next + self.period_s:
+            self._next = now  # late: resynchronise rather than burst
+        self._next += self.period_s
+        while not stop.is_set():
+            remaining = self._next - time.monotonic()
+            if remaining <= 0:
+                break
+            if self.wake is not None:
+                if self.wake.wait(min(remaining, 0.1)):
+                    self.wake.clear()
+                    # An early wake does not move the schedule: pull the tick back.
+                    self._next -= self.period_s
+                    break
+            else:
+                stop.wait(min(remaining, 0.1))
+        if stop.is_set():
+            return False
+        t = time.monotonic()
+        s = self.stats
+        if s._last:
+            inst = 1.0 / max(t - s._last, 1e-6)
+            s.rate_hz = inst if s.rate_hz == 0 else 0.98 * s.rate_hz + 0.02 * inst
+        s._last = t
+        s.ticks += 1
+        return True
+
+
+class Service(Protocol):
+    """What :func:`run_service` drives."""
+
+    name: str
+    rate_hz: float
+
+    def step(self, now_ns: int) -> None: ...
+
+    def health(self) -> tuple[str, str, dict[str, float]]:
+        """``(status, detail, gauges)`` for the 1 Hz health message."""
+        ...
+
+    def close(self) -> None: ...
+
+
+def install_stop_signals(stop: threading.Event) -> None:
+    def handler(signum: int, frame: FrameType | None) -> None:
+        log.info("signal %s: stopping", signal.Signals(signum).name)
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+def run_service(
+    service: Service,
+    bus: Bus,
+    stop: threading.Event,
+    *,
+    notifier: SystemdNotifier | None = None,
+    on_tick: Callable[[], None] | None = None,
+) -> LoopStats:
+    """Drive ``service`` until ``stop`` is set; returns the loop statistics."""
+    notifier = notifier or SystemdNotifier()
+    health_pub = bus.publisher(key(HEALTH, service=service.name), Health)
+    bus.declare_alive(service.name)
+    loop = RateLoop(service.rate_hz, bus.wake)
+    started_ns = time.time_ns()
+    host = socket.gethostname()
+    next_health = 0.0
+    notifier.ready(f"{service.name} running at {service.rate_hz:g} Hz")
+    log.info("%s: running at %g Hz", service.name, service.rate_hz)
+    try:
+        while loop.wait(stop):
+            loop.begin_step()
+            service.step(time.time_ns())
+            loop.end_step()
+            if on_tick is not None:
+                on_tick()
+            mono = time.monotonic()
+            notifier.watchdog(mono)
+            if mono >= next_health:
+                next_health = mono + 1.0
+                status, detail, gauges = service.health()
+                counters = dict(bus.counters)
+                counters["loop_overruns"] = loop.stats.overruns
+                health_pub.put(Health(
+                    service=service.name, host=host[:255], pid=os.getpid(),
+                    started_ns=started_ns, stamp_ns=time.time_ns(),
+                    status=status,  # type: ignore[arg-type]
+                    detail=detail[:500], counters=counters,
+                    loop_rate_hz=round(loop.stats.rate_hz, 3),
+                    loop_overruns=loop.stats.overruns,
+                    gauges={k: float(v) for k, v in gauges.items()},
+                ))
+    finally:
+        notifier.stopping()
+        service.close()
+    return loop.stats

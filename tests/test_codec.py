@@ -1,0 +1,234 @@
+"""Codec round trips and rejection of bad payloads."""
+
+from __future__ import annotations
+
+import math
+
+import msgpack
+import numpy as np
+import pytest
+from pydantic import BaseModel
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from handover import codec
+from handover.k4abt import NUM_JOINTS
+from handover.msgs import (
+    ArmState,
+    ArmTarget,
+    Body,
+    BodyFrame,
+    FusedHands,
+    HandEstimate,
+    PoseTarget,
+)
+from tests.helpers import make_frame
+
+finite32 = st.floats(-9.5, 9.5, allow_nan=False, width=32)
+positions = hnp.arrays(np.float32, (NUM_JOINTS, 3), elements=finite32)
+quats = hnp.arrays(np.float64, (NUM_JOINTS, 4), elements=st.floats(-1, 1)).filter(
+    lambda q: bool(np.all(np.linalg.norm(q, axis=1) > 0.1))
+).map(lambda q: q / np.linalg.norm(q, axis=1, keepdims=True))
+confidences = hnp.arrays(np.uint8, (NUM_JOINTS,), elements=st.integers(0, 3))
+u63 = st.integers(0, 2**63 - 1)
+
+
+@st.composite
+def body_frames(draw: st.DrawFn) -> BodyFrame:
+    body = None
+    if draw(st.booleans()):
+        body = Body(body_id=draw(st.integers(0, 2**32)), position_in_camera_m=draw(positions),
+                    orientation_in_camera_wxyz=draw(quats), confidence=draw(confidences))
+    return BodyFrame(
+        sensor_id=draw(st.from_regex(r"^[a-z][a-z0-9_]{0,31}$", fullmatch=True)),
+        seq=draw(u63), sensor_time_ns=draw(u63), host_time_ns=draw(u63),
+        bodies_in_view=draw(st.integers(0, 10)), body=body,
+    )
+
+
+def assert_same(a: object, b: object) -> None:
+    assert type(a) is type(b)
+    for name in type(a).model_fields:  # type: ignore[attr-defined]
+        va, vb = getattr(a, name), getattr(b, name)
+        if isinstance(va, np.ndarray):
+            assert va.dtype == vb.dtype and va.shape == vb.shape
+            np.testing.assert_array_equal(va, vb)
+        elif isinstance(va, BaseModel):
+            assert_same(va, vb)
+        else:
+            assert va == vb, name
+
+
+@settings(max_examples=200, suppress_health_check=[HealthCheck.too_slow])
+@given(body_frames())
+def test_body_frame_round_trip(frame: BodyFrame) -> None:
+    wire = codec.encode(frame)
+    back = codec.decode(BodyFrame, wire)
+    assert_same(frame, back)
+    assert codec.encode(back) == wire  # the wire form is canonical
+
+
+def _hands(n: int, w: list[float]) -> FusedHands:
+    h = HandEstimate(position_in_robot_m=[0.7, 0.1, 0.5], weights=w,
+                     occluded=np.zeros(n, bool), stale=np.zeros(n, bool), palm_mode="down",
+                     valid=True, covariance_m2=np.eye(3) * 1e-4)
+    return FusedHands(seq=1, stamp_ns=10, host_time_ns=11, method="kalman",
+                      sensor_ids=tuple(f"s{i}" for i in range(n)), left=h, right=h)
+
+
+@given(st.integers(1, 16))
+def test_fused_hands_any_number_of_sensors(n: int) -> None:
+    msg = _hands(n, [0.5] * n)
+    assert_same(msg, codec.decode(FusedHands, codec.encode(msg)))
+
+
+def test_fused_hands_rejects_mismatched_sensor_arrays() -> None:
+    good = codec.decode_any(codec.encode(_hands(2, [0.5, 0.5])))
+    good["sensor_ids"] = ["a", "b", "c"]
+    with pytest.raises(codec.SchemaMismatch, match="per-sensor"):
+        codec.decode(FusedHands, msgpack.packb(good))
+
+
+def _wire(frame: BodyFrame) -> dict:  # type: ignore[type-arg]
+    return codec.decode_any(codec.encode(frame))
+
+
+def _body_bytes(field: str, arr: np.ndarray) -> bytes:
+    d = _wire(make_frame())
+    d["body"][field] = arr.tobytes()
+    return msgpack.packb(d)
+
+
+@pytest.mark.parametrize(
+    ("payload", "error", "match"),
+    [
+        (b"", codec.MalformedPayload, "not msgpack"),
+        (b"\xc1", codec.MalformedPayload, "not msgpack"),
+        (msgpack.packb([1, 2, 3]), codec.MalformedPayload, "map"),
+        (msgpack.packb({"schema_version": 2}), codec.UnsupportedVersion, "version 2"),
+        (msgpack.packb({"seq": 1}), codec.UnsupportedVersion, "None"),
+        (b"\x00" * (codec.MAX_PAYLOAD_BYTES + 1), codec.PayloadTooLarge, "exceeds"),
+    ],
+)
+def test_rejects_malformed(payload: bytes, error: type[Exception], match: str) -> None:
+    with pytest.raises(error, match=match):
+        codec.decode(BodyFrame, payload)
+
+
+def _mutate(**changes: object) -> bytes:
+    d = _wire(make_frame())
+    for k, v in changes.items():
+        if k.startswith("body."):
+            d["body"][k[5:]] = v
+        else:
+            d[k] = v
+    return msgpack.packb(d)
+
+
+nan_pos = np.zeros((NUM_JOINTS, 3), np.float32)
+nan_pos[5, 1] = np.nan
+inf_pos = np.zeros((NUM_JOINTS, 3), np.float32)
+inf_pos[0, 0] = np.inf
+far_pos = np.zeros((NUM_JOINTS, 3), np.float32)
+far_pos[3, 2] = 11.0
+bad_quat = np.tile(np.array([1, 0, 0, 0], np.float32), (NUM_JOINTS, 1))
+bad_quat[7] = [0.5, 0, 0, 0]
+
+
+@pytest.mark.parametrize(
+    ("payload", "where"),
+    [
+        (_mutate(seq="1"), "seq"),  # wrong type: no lax coercion from strings
+        (_mutate(seq=-1), "seq"),
+        (_mutate(seq=True), "seq"),
+        (_mutate(seq=1.5), "seq"),
+        (_mutate(sensor_id="Top!"), "sensor_id"),
+        (_mutate(extra_field=1), "extra_field"),
+        (_mutate(**{"body.position_in_camera_m": nan_pos.tobytes()}), "position"),
+        (_mutate(**{"body.position_in_camera_m": inf_pos.tobytes()}), "position"),
+        (_mutate(**{"body.position_in_camera_m": far_pos.tobytes()}), "position"),
+        (_mutate(**{"body.position_in_camera_m": nan_pos[:5].tobytes()}), "position"),
+        (_mutate(**{"body.position_in_camera_m": b"abc"}), "position"),
+        (_mutate(**{"body.position_in_camera_m": "not bytes"}), "position"),
+        (_mutate(**{"body.orientation_in_camera_wxyz": bad_quat.tobytes()}), "orientation"),
+        (_mutate(**{"body.confidence": bytes([4] * NUM_JOINTS)}), "confidence"),
+        (_mutate(**{"body.confidence": bytes([1] * 31)}), "confidence"),
+        (_mutate(body={"body_id": 1}), "body"),
+    ],
+)
+def test_rejects_bad_fields(payload: bytes, where: str) -> None:
+    with pytest.raises(codec.SchemaMismatch, match=where):
+        codec.decode(BodyFrame, payload)
+
+
+@settings(max_examples=500)
+@given(st.binary(max_size=2000))
+def test_random_bytes_never_escape_as_other_errors(data: bytes) -> None:
+    try:
+        codec.decode(BodyFrame, data)
+    except codec.DecodeError:
+        pass
+
+
+@settings(max_examples=300, suppress_health_check=[HealthCheck.too_slow])
+@given(st.data())
+def test_flipped_bytes_either_decode_valid_or_raise_decode_error(data: st.DataObject) -> None:
+    wire = bytearray(codec.encode(make_frame()))
+    for _ in range(data.draw(st.integers(1, 5))):
+        i = data.draw(st.integers(0, len(wire) - 1))
+        wire[i] = data.draw(st.integers(0, 255))
+    try:
+        msg = codec.decode(BodyFrame, bytes(wire))
+    except codec.DecodeError:
+        return
+    if msg.body is not None:  # anything that decodes is fully valid
+        assert np.isfinite(msg.body.position_in_camera_m).all()
+        assert float(np.abs(msg.body.position_in_camera_m).max()) <= 10.0
+        assert int(msg.body.confidence.max()) <= 3
+
+
+def test_arrays_are_read_only_and_private() -> None:
+    src = np.zeros((NUM_JOINTS, 3))
+    f = make_frame()
+    b = Body(body_id=1, position_in_camera_m=src, orientation_in_camera_wxyz=f.body.orientation_in_camera_wxyz,  # type: ignore[union-attr]
+             confidence=np.zeros(NUM_JOINTS, np.uint8))
+    src[0, 0] = 5.0
+    assert b.position_in_camera_m[0, 0] == 0.0
+    with pytest.raises(ValueError):
+        b.position_in_camera_m[0, 0] = 1.0
+    decoded = codec.decode(BodyFrame, codec.encode(f))
+    with pytest.raises(ValueError):
+        decoded.body.position_in_camera_m[0, 0] = 1.0  # type: ignore[union-attr]
+
+
+def test_constructing_invalid_messages_fails() -> None:
+    with pytest.raises(ValueError, match="shape"):
+        PoseTarget(position_in_robot_m=[1, 2], orientation_in_robot_wxyz=[1, 0, 0, 0])
+    with pytest.raises(ValueError, match="unit"):
+        PoseTarget(position_in_robot_m=[1, 2, 3], orientation_in_robot_wxyz=[2, 0, 0, 0])
+    with pytest.raises(ValueError, match="NaN"):
+        PoseTarget(position_in_robot_m=[math.nan, 0, 0], orientation_in_robot_wxyz=[1, 0, 0, 0])
+
+
+def test_arm_messages_round_trip() -> None:
+    p = PoseTarget(position_in_robot_m=[0.6, 0.2, 0.4], orientation_in_robot_wxyz=[0, 1, 0, 0])
+    t = ArmTarget(seq=3, stamp_ns=5, left=p, right=p, leader="right", gripper_left_closed=False)
+    assert_same(t, codec.decode(ArmTarget, codec.encode(t)))
+    from handover.msgs import ArmSideState
+
+    side = ArmSideState(pose=p, target=p, position_error_m=0.01, orientation_error_rad=0.02,
+                        gripper_closed=True)
+    s = ArmState(seq=1, stamp_ns=2, status="ok", q_rad=np.zeros(14), dq_rad_s=np.zeros(14),
+                 tau_nm=np.zeros(14), left=side, right=side, leader="left",
+                 safety_counts={"jump": 2})
+    assert_same(s, codec.decode(ArmState, codec.encode(s)))
+
+
+def test_json_form_is_plain() -> None:
+    import json
+
+    text = codec.to_json_bytes(make_frame())
+    obj = json.loads(text)
+    assert len(obj["body"]["position_in_camera_m"]) == NUM_JOINTS
+    assert BodyFrame.model_validate(obj).seq == 0
