@@ -1,0 +1,1 @@
+"""Zenoh transport: session settings, the typed bus, the service runtime."""
