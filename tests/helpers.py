@@ -36,3 +36,29 @@ def make_frame(seq: int = 0, sensor_id: str = "top", seed: int = 0, t_ns: int | 
                   orientation_in_camera_wxyz=q, confidence=rng.integers(0, 4, NUM_JOINTS))
         if body else None,
     )
+
+
+BARRIER_SEQ = 2**40
+
+
+def sync_link(pub, inbox, sensor_id: str = "top") -> None:  # type: ignore[no-untyped-def]
+    """Wait until ``pub`` reaches ``inbox``, then drain: everything taken later is new.
+
+    Probes are re-sent until one arrives; then a barrier frame is sent, and the inbox is drained
+    up to and including it. Samples from one publisher arrive in order, so nothing that was
+    in flight before the barrier can show up afterwards.
+    """
+    got: list[int] = []
+    wait_until(lambda: (pub.put(make_frame(0, sensor_id)),
+                        got.extend(r.msg.seq for r in inbox.take()), bool(got))[2],
+               what="link up")
+    pub.put(make_frame(BARRIER_SEQ, sensor_id))
+    seen = [False]
+
+    def drained() -> bool:
+        for r in inbox.take():
+            if r.msg.seq == BARRIER_SEQ:
+                seen[0] = True
+        return seen[0]
+
+    wait_until(drained, what="barrier")

@@ -13,7 +13,7 @@ from handover import codec
 from handover.keys import SENSOR_BODY, key
 from handover.msgs import BodyFrame, Calibration, SensorCalibration
 from handover.transport.bus import Bus
-from tests.helpers import make_frame, wait_until
+from tests.helpers import make_frame, sync_link, wait_until
 
 TOP = key(SENSOR_BODY, sensor_id="top")
 BOTTOM = key(SENSOR_BODY, sensor_id="bottom")
@@ -22,15 +22,14 @@ BOTTOM = key(SENSOR_BODY, sensor_id="bottom")
 def test_typed_publish_subscribe(bus_factory) -> None:  # type: ignore[no-untyped-def]
     a, b = bus_factory("a"), bus_factory("b")
     inbox = b.subscribe("handover/sensors/*/body", BodyFrame, mode="fifo", depth=100)
-    pub = a.publisher(TOP, BodyFrame)
-    wait_until(lambda: (pub.put(make_frame(0)), inbox.received > 0)[1], what="first sample")
-    inbox.take()
+    pub = a.publisher(TOP, BodyFrame, block=True)
+    sync_link(pub, inbox)
     n0 = inbox.received
     for i in range(1, 6):
         pub.put(make_frame(i))
     wait_until(lambda: inbox.received >= n0 + 5, what="five samples")
     got = inbox.take()
-    assert [r.msg.seq for r in got][-5:] == [1, 2, 3, 4, 5]
+    assert [r.msg.seq for r in got] == [1, 2, 3, 4, 5]
     assert all(r.key == TOP and r.source_ns > 0 for r in got)  # HLC timestamps kept
     with pytest.raises(TypeError, match="sends BodyFrame"):
         pub.put(Calibration(calibration_id="x", created_ns=0, reference_sensor="top",  # type: ignore[arg-type]
@@ -41,16 +40,19 @@ def test_typed_publish_subscribe(bus_factory) -> None:  # type: ignore[no-untype
 def test_latest_keeps_newest_per_key_and_bounds_memory(bus_factory) -> None:  # type: ignore[no-untyped-def]
     a, b = bus_factory("a"), bus_factory("b")
     inbox = b.subscribe("handover/sensors/*/body", BodyFrame, mode="latest", depth=1)
-    top, bottom = a.publisher(TOP, BodyFrame), a.publisher(BOTTOM, BodyFrame)
-    wait_until(lambda: (top.put(make_frame(0)), inbox.received > 0)[1], what="link up")
-    inbox.take()
+    # blocking publishers: this test is about the inbox, not about congestion drops
+    top, bottom = a.publisher(TOP, BodyFrame, block=True), a.publisher(BOTTOM, BodyFrame, block=True)
+    # both links up first (a latest inbox keeps one per key, so sync each key separately)
+    sync_link(top, inbox, "top")
+    sync_link(bottom, inbox, "bottom")
     n0 = inbox.received
     for i in range(1, 201):
         top.put(make_frame(i, "top"))
     bottom.put(make_frame(7, "bottom"))
     wait_until(lambda: inbox.received >= n0 + 201, what="all samples")
     got = {r.key: r.msg.seq for r in inbox.take()}
-    # one sample per key survives: the newest of each; the other sensor is not pushed out
+    # one sample per key survives: the newest of each; the flood on one key does not push the
+    # other sensor out
     assert got == {TOP: 200, BOTTOM: 7}
     assert b.counters["overwritten"] >= 150
 
@@ -59,8 +61,7 @@ def test_malformed_payloads_are_counted_and_dropped(bus_factory) -> None:  # typ
     a, b = bus_factory("a"), bus_factory("b")
     inbox = b.subscribe(TOP, BodyFrame, mode="fifo", depth=20_000)
     pub = a.publisher(TOP, BodyFrame, block=True)
-    wait_until(lambda: (pub.put(make_frame(0)), inbox.received > 0)[1], what="link up")
-    inbox.take()
+    sync_link(pub, inbox)
     n0 = inbox.received
     m0 = b.counters["malformed"]
     for i in range(300):
@@ -68,7 +69,7 @@ def test_malformed_payloads_are_counted_and_dropped(bus_factory) -> None:  # typ
     pub.put(make_frame(42))
     wait_until(lambda: inbox.received >= n0 + 301, what="samples")
     good = inbox.take()
-    assert [r.msg.seq for r in good if r.msg.seq != 0] == [42]  # 0s: link-up probes
+    assert [r.msg.seq for r in good] == [42]
     assert b.counters["malformed"] - m0 == 300
     assert b.counters["malformed_malformed"] == 300
 

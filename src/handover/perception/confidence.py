@@ -1,0 +1,150 @@
+"""Measurement confidence per (sensor, hand): the paper's eq. 3.
+
+``w = |1 − max(clip(‖jerk‖, 0, α)/α, occlusion)|`` where ``occlusion`` is 1 when the sensor
+gave no frame, no body, or a hand position identical to the previous one (the body tracker
+repeats a hand it cannot see), and the jerk is the third time derivative of the hand position.
+
+Jerk is estimated from the last four (optionally pre-smoothed) samples with their real
+timestamps: the third divided difference times 3! is the third derivative of the cubic through
+them, so a dropped frame does not masquerade as a jerk spike.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field
+
+__all__ = [
+    "ConfidenceParams",
+    "HandConfidence",
+    "HandConfidenceState",
+    "collect_jerks",
+    "compute_weight",
+    "third_derivative",
+    "suggest_alpha",
+    "update_hand_confidence",
+]
+
+
+class ConfidenceParams(BaseModel):
+    """Eq. 3 parameters. ``alpha`` comes from data: ``handover calibrate alpha`` measures the
+    jerk of clean (unoccluded, HIGH-confidence) tracking and proposes the value at which a
+    clean frame keeps a weight above the 0.5 tracking threshold 99 % of the time."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    alpha_m_s3: float = Field(
+        default=3000.0, gt=0.0,
+        description="jerk norm (m/s³) at which the weight reaches 0; see README 'choosing α'",
+    )
+    smoothing: float = Field(
+        default=0.0, ge=0.0, lt=1.0,
+        description="exponential smoothing factor applied to positions before differentiation "
+                    "(0 = none, as in the paper)",
+    )
+    #: Positions closer than this to the previous one count as 'identical' (the SDK repeats
+    #: bit-identical values; a tolerance also catches a float32 round trip).
+    repeat_tolerance_m: float = Field(default=1e-6, ge=0.0)
+    #: Gaps longer than this restart the jerk history (the cubic would span unrelated motion).
+    max_gap_s: float = Field(default=0.2, gt=0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class HandConfidence:
+    weight: float
+    occluded: bool
+    jerk_m_s3: float
+
+
+class HandConfidenceState:
+    """History one (sensor, hand) pair needs: the last samples and the last raw position."""
+
+    __slots__ = ("last_raw", "samples")
+
+    def __init__(self) -> None:
+        self.samples: deque[tuple[float, NDArray[np.float64]]] = deque(maxlen=4)
+        self.last_raw: NDArray[np.float64] | None = None
+
+    def reset(self) -> None:
+        self.samples.clear()
+        self.last_raw = None
+
+
+def third_derivative(times_s: NDArray[np.float64], values: NDArray[np.float64]) -> NDArray[np.float64]:
+    """3! × third divided difference over four samples (rows of ``values``)."""
+    t = times_s
+    d1 = [(values[i + 1] - values[i]) / (t[i + 1] - t[i]) for i in range(3)]
+    d2 = [(d1[i + 1] - d1[i]) / (t[i + 2] - t[i]) for i in range(2)]
+    d3 = (d2[1] - d2[0]) / (t[3] - t[0])
+    return 6.0 * d3  # type: ignore[no-any-return]
+
+
+def compute_weight(jerk_norm_m_s3: float, occluded: bool, alpha_m_s3: float) -> float:
+    """Eq. 3 for one (sensor, hand)."""
+    jerk_term = min(max(jerk_norm_m_s3, 0.0), alpha_m_s3) / alpha_m_s3
+    return abs(1.0 - max(jerk_term, 1.0 if occluded else 0.0))
+
+
+def update_hand_confidence(
+    state: HandConfidenceState,
+    t_s: float,
+    position_m: NDArray[np.float64] | None,
+    params: ConfidenceParams,
+) -> HandConfidence:
+    """Feed one frame's hand position (None: no frame or no body) and get its weight."""
+    if position_m is None:
+        state.reset()
+        return HandConfidence(0.0, True, 0.0)
+    p = np.asarray(position_m, dtype=np.float64)
+    repeated = state.last_raw is not None and bool(
+        np.max(np.abs(p - state.last_raw)) <= params.repeat_tolerance_m
+    )
+    state.last_raw = p
+    if repeated:
+        # A repeated value is no new information: keep the history so jerk resumes smoothly.
+        return HandConfidence(0.0, True, 0.0)
+    if state.samples and t_s - state.samples[-1][0] > params.max_gap_s:
+        state.samples.clear()
+    if state.samples and t_s <= state.samples[-1][0]:
+        # Not newer than what we have: treat like a repeat rather than divide by zero.
+        return HandConfidence(0.0, True, 0.0)
+    if params.smoothing > 0.0 and state.samples:
+        a = params.smoothing
+        p = a * state.samples[-1][1] + (1.0 - a) * p
+    state.samples.append((t_s, p))
+    if len(state.samples) < 4:
+        # Too little history to judge jerk (just (re)acquired, when trackers flicker most):
+        # no confidence yet rather than blind trust. Costs three frames after a reset.
+        return HandConfidence(0.0, False, 0.0)
+    times = np.array([s[0] for s in state.samples])
+    values = np.array([s[1] for s in state.samples])
+    jerk = float(np.linalg.norm(third_derivative(times, values)))
+    return HandConfidence(compute_weight(jerk, False, params.alpha_m_s3), False, jerk)
+
+
+def collect_jerks(times_s: NDArray[np.float64], positions_m: NDArray[np.float64],
+                  params: ConfidenceParams) -> NDArray[np.float64]:
+    """Jerk norms the eq. 3 estimator sees along one clean track (NaN rows: no hand)."""
+    state = HandConfidenceState()
+    probe = params.model_copy(update={"alpha_m_s3": 1e12})
+    out = []
+    for t, p in zip(times_s, positions_m, strict=True):
+        c = update_hand_confidence(state, float(t), None if np.isnan(p).any() else p, probe)
+        if not c.occluded and len(state.samples) == 4:
+            out.append(c.jerk_m_s3)
+    return np.array(out)
+
+
+def suggest_alpha(jerks_m_s3: NDArray[np.float64], quantile: float = 0.99,
+                  threshold: float = 0.5) -> float:
+    """α such that a clean frame's weight stays above ``threshold`` with probability
+    ``quantile``: w = 1 − j/α > threshold ⇔ α > j / (1 − threshold)."""
+    if jerks_m_s3.size < 30:
+        raise ValueError(f"need at least 30 clean jerk samples to choose α, got {jerks_m_s3.size}")
+    if not 0.0 < quantile < 1.0 or not 0.0 <= threshold < 1.0:
+        raise ValueError("quantile must be in (0, 1) and threshold in [0, 1)")
+    return float(np.quantile(jerks_m_s3, quantile) / (1.0 - threshold))

@@ -1,0 +1,1 @@
+"""Handover planning: location from the hands (eq. 12-17), leader choice, Algorithm 1."""

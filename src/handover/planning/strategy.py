@@ -1,0 +1,350 @@
+"""Algorithm 1 as an explicit state machine, fed by fused hands, arm state and base state.
+
+    initialise → pick_up → approach → track ⇄ return_to_base → deliver → release → done
+
+* ``pick_up`` closes the grippers and, once they hold, stores the grasp transform between them.
+* ``approach`` drives the mobile base so the hands end up ``hands_distance_m`` in front.
+* ``track`` follows the hands online (eq. 12-17); the leader arm is the one on the side of the
+  more confident hand (SPEC §2), the follower keeps the grasp transform.
+* a hand that stops being trackable sends the box back to the carry pose (``return_to_base``);
+  tracking resumes once both hands are trackable again for ``resume_after_s``.
+* ``deliver`` when both grippers are within ``deliver_tolerance_m`` of where the hands ask for
+  them (the text's rule; Algorithm 1's test compares a hand with itself).
+
+Targets are low-pass filtered and rate limited (ISO 10218-1 reduced speed, 0.25 m/s) so that a
+flicker in perception never becomes a jerk of the arm. Every transition is an event with a reason.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field
+
+from handover.msgs import (
+    ArmState,
+    ArmTarget,
+    BaseCommand,
+    BaseState,
+    FusedHands,
+    PlannerEvent,
+    PlannerState,
+    PlannerStatus,
+    PoseTarget,
+)
+from handover.planning.location import HandoverLocation, compute_handover_location, yaw_of_direction
+from handover.robot.leader_follower import GraspTransform, build_grasp_transform, follower_pose
+from handover.robot.quaternion import matrix_to_wxyz, slerp_wxyz, wxyz_to_matrix
+from handover.robot.targets import GripperPose
+
+__all__ = [
+    "HandoverPlanner",
+    "PlannerOutput",
+    "PlannerParams",
+    "choose_leader",
+]
+
+F = NDArray[np.float64]
+Side = Literal["left", "right"]
+
+
+class PlannerParams(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    l_h_m: float = Field(default=0.45, gt=0.0, description="distance between the grippers")
+    l_v_m: float = Field(default=0.25, gt=0.0, description="box height")
+    offset_m: float = Field(default=0.10, description="eq. 15 offset along k × d_xy")
+    deliver_tolerance_m: float = Field(default=0.02, gt=0.0)
+    resume_after_s: float = Field(default=0.1, ge=0.0)
+    #: ISO 10218-1 reduced speed for collaborative operation.
+    max_speed_m_s: float = Field(default=0.25, gt=0.0)
+    max_rotation_rad_s: float = Field(default=0.6, gt=0.0)
+    #: Low-pass time constant on the desired location (≈ 3 sensor frames).
+    smoothing_s: float = Field(default=0.1, ge=0.0)
+    #: Fused hands older than this (receive time) are not trackable.
+    hands_timeout_s: float = Field(default=0.25, gt=0.0)
+    #: Leader switches only when the other hand is this much more confident.
+    leader_hysteresis: float = Field(default=0.1, ge=0.0, le=1.0)
+    pickup_hold_s: float = Field(default=0.3, ge=0.0)
+    release_s: float = Field(default=0.5, ge=0.0)
+    #: Approach: drive until the hands' centre is this far in front of the base.
+    approach_enabled: bool = True
+    hands_distance_m: float = Field(default=0.72, gt=0.0)
+    max_approach_m: float = Field(default=3.0, gt=0.0)
+
+
+@dataclass
+class PlannerOutput:
+    arm_target: ArmTarget | None
+    base_command: BaseCommand | None
+    status: PlannerStatus
+    events: list[PlannerEvent] = field(default_factory=list)
+
+
+def choose_leader(left_hand_confidence: float, right_hand_confidence: float, current: Side,
+                  hysteresis: float) -> Side:
+    """The arm on the side of the more confident hand leads.
+
+    The receiver faces the robot, so their right hand is on the robot's left: "if the right
+    hand had higher confidence, the left robotic manipulator is the leader" (paper III-E).
+    """
+    arm_for_right_hand: Side = "left"
+    arm_for_left_hand: Side = "right"
+    if right_hand_confidence > left_hand_confidence + (hysteresis if current != "left" else 0.0):
+        return arm_for_right_hand
+    if left_hand_confidence > right_hand_confidence + (hysteresis if current != "right" else 0.0):
+        return arm_for_left_hand
+    return current
+
+
+def _best(weights: F) -> float:
+    return float(np.max(weights)) if len(weights) else 0.0
+
+
+class HandoverPlanner:
+    def __init__(self, params: PlannerParams) -> None:
+        self.p = params
+        self.state: PlannerState = "initialise"
+        self.state_since_ns = 0
+        self.leader: Side = "left"
+        self.grasp: GraspTransform | None = None
+        self.carry_leader: dict[Side, GripperPose] = {}
+        self.cmd: dict[Side, GripperPose] | None = None  # rate-limited commanded poses
+        self.smoothed: dict[Side, F] = {}
+        self.location: HandoverLocation | None = None
+        self.desired: dict[Side, GripperPose] = {}
+        self.trackable_since_ns: int | None = None
+        self.grippers_closed = True
+        self._seq = 0
+        self._event_seq = 0
+        self._base_goal_id = 0
+        self._base_goal: tuple[float, float] | None = None
+        self._closed_since_ns: int | None = None
+        self._last_ns: int | None = None
+        self._mode: Literal["up", "down", "unknown"] = "unknown"
+        self.delivery_error_m = float("inf")
+        self.reason = ""
+
+    # -- transitions -------------------------------------------------------------------------
+    def _go(self, now_ns: int, to: PlannerState, reason: str, events: list[PlannerEvent]) -> None:
+        if to == self.state:
+            return
+        self._event_seq += 1
+        events.append(PlannerEvent(seq=self._event_seq, stamp_ns=now_ns, from_state=self.state,
+                                   to_state=to, reason=reason[:300]))
+        self.state = to
+        self.state_since_ns = now_ns
+        self.reason = reason
+
+    def abort(self, now_ns: int, reason: str) -> list[PlannerEvent]:
+        ev: list[PlannerEvent] = []
+        self._go(now_ns, "aborted", reason, ev)
+        return ev
+
+    # -- helpers ---------------------------------------------------------------------------
+    def _trackable(self, now_ns: int, hands: FusedHands | None, hands_recv_ns: int | None
+                   ) -> tuple[bool, str]:
+        if hands is None or hands_recv_ns is None:
+            return False, "no fused hands yet"
+        if now_ns - hands_recv_ns > self.p.hands_timeout_s * 1e9:
+            return False, f"fused hands silent for {(now_ns - hands_recv_ns) / 1e9:.2f} s"
+        if not hands.left.valid or not hands.right.valid:
+            lost = [s for s, h in (("left", hands.left), ("right", hands.right)) if not h.valid]
+            return False, f"{' and '.join(lost)} hand not trackable (best weight ≤ threshold)"
+        mode = hands.left.palm_mode if hands.left.palm_mode == hands.right.palm_mode else "unknown"
+        if mode == "unknown":
+            return False, "palm mode unknown or hands disagree"
+        return True, ""
+
+    def _update_location(self, now_ns: int, hands: FusedHands) -> None:
+        mode = hands.left.palm_mode
+        assert mode in ("up", "down")
+        self._mode = mode
+        dt = 0.0 if self._last_ns is None else (now_ns - self._last_ns) / 1e9
+        a = 1.0 if self.p.smoothing_s <= 0 or not self.smoothed else min(dt / self.p.smoothing_s, 1.0)
+        for side, est in (("left", hands.left), ("right", hands.right)):
+            p = np.asarray(est.position_in_robot_m, dtype=np.float64)
+            prev = self.smoothed.get(side)
+            self.smoothed[side] = p if prev is None else prev + a * (p - prev)
+        self.location = compute_handover_location(self.smoothed["left"], self.smoothed["right"],
+                                                  mode, self.p.l_h_m, self.p.l_v_m, self.p.offset_m)
+        self.leader = choose_leader(_best(hands.left.weights), _best(hands.right.weights),
+                                    self.leader, self.p.leader_hysteresis)
+
+    def _desired_leader_pose(self) -> GripperPose:
+        """Leader gripper pose for the current location: the carry orientation yawed by d_xy."""
+        assert self.location is not None and self.carry_leader
+        carry = self.carry_leader[self.leader]
+        lp = self.carry_leader["left"].position_in_robot_m
+        rp = self.carry_leader["right"].position_in_robot_m
+        carry_d = np.array([lp[0] - rp[0], lp[1] - rp[1], 0.0])
+        carry_d /= max(float(np.linalg.norm(carry_d)), 1e-9)
+        # Both yaws are about the vertical, so they compose by difference.
+        yaw = yaw_of_direction(self.location.d_xy) - yaw_of_direction(carry_d)
+        c, s = np.cos(yaw), np.sin(yaw)
+        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        rot = Rz @ wxyz_to_matrix(carry.orientation_in_robot_wxyz)
+        pos = (self.location.left_gripper_in_robot_m if self.leader == "left"
+               else self.location.right_gripper_in_robot_m)
+        return GripperPose(pos, matrix_to_wxyz(rot))
+
+    def _both(self, leader_pose: GripperPose) -> dict[Side, GripperPose]:
+        assert self.grasp is not None
+        follower = follower_pose(leader_pose, self.grasp, self.leader)
+        fp = GripperPose.from_se3(follower)
+        return {"left": leader_pose, "right": fp} if self.leader == "left" else \
+            {"left": fp, "right": leader_pose}
+
+    def _rate_limit(self, now_ns: int, cur: GripperPose, goal: GripperPose) -> GripperPose:
+        dt = 0.0 if self._last_ns is None else min((now_ns - self._last_ns) / 1e9, 0.1)
+        dp = goal.position_in_robot_m - cur.position_in_robot_m
+        dist = float(np.linalg.norm(dp))
+        step = self.p.max_speed_m_s * dt
+        pos = goal.position_in_robot_m if dist <= step else cur.position_in_robot_m + dp * (step / dist)
+        ang = cur.angle_to_rad(goal)
+        rstep = self.p.max_rotation_rad_s * dt
+        q = goal.orientation_in_robot_wxyz if ang <= rstep else slerp_wxyz(
+            cur.orientation_in_robot_wxyz, goal.orientation_in_robot_wxyz, rstep / ang)
+        return GripperPose(pos, q)
+
+    # -- the step --------------------------------------------------------------------------
+    def step(
+        self,
+        now_ns: int,
+        hands: FusedHands | None,
+        hands_recv_ns: int | None,
+        arm: ArmState | None,
+        base: BaseState | None,
+    ) -> PlannerOutput:
+        ev: list[PlannerEvent] = []
+        base_cmd: BaseCommand | None = None
+        trackable, why = self._trackable(now_ns, hands, hands_recv_ns)
+        if trackable:
+            if self.trackable_since_ns is None:
+                self.trackable_since_ns = now_ns
+        else:
+            self.trackable_since_ns = None
+        if trackable and hands is not None:
+            self._update_location(now_ns, hands)
+
+        st = self.state
+        if st == "initialise":
+            if arm is not None:
+                self._go(now_ns, "pick_up", "arm controller is up", ev)
+        elif st == "pick_up":
+            self.grippers_closed = True
+            if arm is not None and arm.left.gripper_closed and arm.right.gripper_closed:
+                self._closed_since_ns = self._closed_since_ns or now_ns
+                if now_ns - self._closed_since_ns >= self.p.pickup_hold_s * 1e9:
+                    lp, rp = _pose(arm.left.pose), _pose(arm.right.pose)
+                    self.grasp = build_grasp_transform(lp.to_se3(), rp.to_se3())
+                    self.carry_leader = {"left": lp, "right": rp}
+                    self.cmd = {"left": lp, "right": rp}
+                    self.leader = "left"
+                    self._go(now_ns, "approach" if self.p.approach_enabled else "track",
+                             "box grasped; grasp transform stored", ev)
+            else:
+                self._closed_since_ns = None
+        elif st == "approach":
+            base_cmd = self._approach(now_ns, hands, trackable, base, ev)
+        elif st in ("track", "return_to_base"):
+            resume = (self.trackable_since_ns is not None
+                      and now_ns - self.trackable_since_ns >= self.p.resume_after_s * 1e9)
+            if st == "track" and not trackable:
+                self._go(now_ns, "return_to_base", why, ev)
+            elif st == "return_to_base" and resume:
+                self._go(now_ns, "track", "both hands trackable again", ev)
+        elif st == "deliver":
+            self.grippers_closed = False
+            self._go(now_ns, "release", "grippers opening", ev)
+        elif st == "release":
+            self.grippers_closed = False
+            opened = arm is not None and not arm.left.gripper_closed and not arm.right.gripper_closed
+            if opened and now_ns - self.state_since_ns >= self.p.release_s * 1e9:
+                self._go(now_ns, "done", "box released", ev)
+
+        target = self._arm_target(now_ns, arm, ev)
+        self._last_ns = now_ns
+        self._seq += 1
+        status = self._status(now_ns, hands)
+        return PlannerOutput(target, base_cmd, status, ev)
+
+    def _approach(self, now_ns: int, hands: FusedHands | None, trackable: bool,
+                  base: BaseState | None, ev: list[PlannerEvent]) -> BaseCommand | None:
+        if self._base_goal is None:
+            if not trackable or self.location is None:
+                return None  # wait until the receiver is seen
+            dx = float(self.location.hands_centre_in_robot_m[0]) - self.p.hands_distance_m
+            dy = 0.0
+            if abs(dx) > self.p.max_approach_m:
+                self._go(now_ns, "aborted", f"receiver {dx:.2f} m away: beyond max_approach_m", ev)
+                return None
+            self._base_goal_id += 1
+            self._base_goal = (max(dx, 0.0), dy)
+        if base is not None and base.goal_reached_id == self._base_goal_id and not base.moving:
+            self._go(now_ns, "track", f"base arrived ({self._base_goal[0]:.2f} m)", ev)
+            self.smoothed.clear()  # the robot frame moved with the base
+            return None
+        return BaseCommand(seq=self._base_goal_id, stamp_ns=now_ns, mode="goto",
+                           goal_id=self._base_goal_id,
+                           displacement_m=np.array(self._base_goal, dtype=np.float64))
+
+    def _arm_target(self, now_ns: int, arm: ArmState | None, ev: list[PlannerEvent]
+                    ) -> ArmTarget | None:
+        if self.grasp is None or self.cmd is None:
+            if arm is None:
+                return None
+            # before the grasp: hold where the arms are, grippers as commanded
+            return ArmTarget(seq=self._seq, stamp_ns=now_ns, mode="hold", left=arm.left.pose,
+                             right=arm.right.pose, leader=self.leader,
+                             gripper_left_closed=self.grippers_closed,
+                             gripper_right_closed=self.grippers_closed)
+        st = self.state
+        if st == "track" and self.location is not None:
+            goal = self._desired_leader_pose()
+        elif st in ("deliver", "release", "done", "aborted"):
+            goal = self.cmd[self.leader]  # hold where we are
+        else:
+            goal = self.carry_leader[self.leader]
+        # Rate-limit the leader from its own last command, then derive the follower: a leader
+        # switch continues from poses that were already consistent, so nothing jumps.
+        self.cmd = self._both(self._rate_limit(now_ns, self.cmd[self.leader], goal))
+        if st == "track" and self.location is not None:
+            desired = self._both(goal)
+            self.desired = desired
+            if arm is not None:
+                err = max(_pose(arm.left.pose).distance_to_m(desired["left"]),
+                          _pose(arm.right.pose).distance_to_m(desired["right"]))
+                self.delivery_error_m = err
+                if err < self.p.deliver_tolerance_m:
+                    self._go(now_ns, "deliver", f"both grippers within {err * 100:.1f} cm", ev)
+        return ArmTarget(seq=self._seq, stamp_ns=now_ns, mode="track",
+                         left=_msg(self.cmd["left"]), right=_msg(self.cmd["right"]),
+                         leader=self.leader, gripper_left_closed=self.grippers_closed,
+                         gripper_right_closed=self.grippers_closed)
+
+    def _status(self, now_ns: int, hands: FusedHands | None) -> PlannerStatus:
+        loc = self.location
+        zero = np.zeros(3)
+        return PlannerStatus(
+            seq=self._seq, stamp_ns=now_ns, state=self.state, state_since_ns=self.state_since_ns,
+            leader=self.leader, palm_mode=self._mode,
+            trackable_left=bool(hands is not None and hands.left.valid),
+            trackable_right=bool(hands is not None and hands.right.valid),
+            location_left_m=np.clip(loc.left_gripper_in_robot_m, -19, 19) if loc else zero,
+            location_right_m=np.clip(loc.right_gripper_in_robot_m, -19, 19) if loc else zero,
+            delivery_error_m=self.delivery_error_m if np.isfinite(self.delivery_error_m) else 1e9,
+            reason=self.reason,
+        )
+
+
+def _pose(p: PoseTarget) -> GripperPose:
+    return GripperPose(np.asarray(p.position_in_robot_m), np.asarray(p.orientation_in_robot_wxyz))
+
+
+def _msg(p: GripperPose) -> PoseTarget:
+    return PoseTarget(position_in_robot_m=p.position_in_robot_m,
+                      orientation_in_robot_wxyz=p.orientation_in_robot_wxyz)

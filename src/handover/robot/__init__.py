@@ -1,0 +1,20 @@
+"""Pure robot-control core for the dual-arm Baxter (no transport, no I/O beyond the URDF load).
+
+Modules:
+
+- :mod:`handover.robot.model` — the 14-DoF reduced Baxter model and payload attach/detach.
+- :mod:`handover.robot.targets` — frozen pose/target value types shared by the modules below.
+- :mod:`handover.robot.quaternion` — unit-quaternion orientation error (paper eq. 11).
+- :mod:`handover.robot.controller` — PD + gravity Cartesian controller (paper eq. 5-8).
+- :mod:`handover.robot.leader_follower` — grasp transform and follower targets (Alg. 1).
+- :mod:`handover.robot.safety` — workspace, speed, jump, watchdog, e-stop, torque guards.
+- :mod:`handover.robot.backend` — arm backends: simulation, mock, and the real-robot adapter.
+- :mod:`handover.robot.ik` — damped least-squares CLIK for initial configurations.
+- :mod:`handover.robot.bench` — controller micro-benchmark and the paper's Fig. 9 experiment.
+
+Import from the submodules; this package file imports nothing heavy.
+"""
+
+from __future__ import annotations
+
+__all__: list[str] = []

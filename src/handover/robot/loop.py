@@ -1,0 +1,176 @@
+"""The arm control loop: safety governor + Cartesian controller + a backend, one tick at a time.
+
+The same object runs in the ``arm_ctrl`` service (wall clock, any backend) and in the lockstep
+simulation (simulated clock, :class:`~handover.robot.backend.SimArmBackend`). Messages in, torques
+out, an :class:`~handover.msgs.ArmState` on request; it reads no clock and does no I/O.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+from numpy.typing import NDArray
+
+from handover.msgs import ArmSideState, ArmState, ArmTarget, EStop, PoseTarget
+from handover.robot.backend import ArmBackend
+from handover.robot.controller import ControllerGains, ControlOutput, compute_control
+from handover.robot.model import DualArmModel
+from handover.robot.safety import SafetyGovernor, SafetyLimits
+from handover.robot.targets import DualArmTarget, GripperPose
+
+__all__ = ["ArmControlLoop"]
+
+
+def _pose(p: PoseTarget) -> GripperPose:
+    return GripperPose(np.asarray(p.position_in_robot_m), np.asarray(p.orientation_in_robot_wxyz))
+
+
+def _msg(p: GripperPose) -> PoseTarget:
+    return PoseTarget(
+        position_in_robot_m=np.asarray(p.position_in_robot_m),
+        orientation_in_robot_wxyz=np.asarray(p.orientation_in_robot_wxyz),
+    )
+
+
+class ArmControlLoop:
+    def __init__(
+        self,
+        model: DualArmModel,
+        backend: ArmBackend,
+        gains: ControllerGains,
+        limits: SafetyLimits,
+        posture_q: NDArray[np.float64] | None = None,
+    ) -> None:
+        self.model = model
+        self.backend = backend
+        self.gains = gains
+        self.governor = SafetyGovernor(model, limits)
+        self.data = model.create_data()
+        self.posture_q = posture_q
+        self.counters: Counter[str] = Counter()
+        self.leader = "left"
+        self._last_out: ControlOutput | None = None
+        self._setpoint: DualArmTarget | None = None
+        self._grippers = (True, True)
+        self._seq = 0
+        self.fault = ""
+        self._last_target: tuple[int, int] | None = None
+
+    # -- inputs ------------------------------------------------------------------------------
+    def on_target(self, now_ns: int, msg: ArmTarget) -> bool:
+        """One target message; returns whether the governor accepted it."""
+        last = self._last_target
+        if last is not None and msg.seq <= last[0] and msg.stamp_ns <= last[1]:
+            # Neither newer in sequence nor in time: a replay or a reordered duplicate. (A
+            # restarted planner counts from 0 again but with newer stamps, and is accepted.)
+            self.counters["target_replayed"] += 1
+            return False
+        self._last_target = (msg.seq, msg.stamp_ns)
+        if (
+            msg.gripper_left_closed != self._grippers[0]
+            or msg.gripper_right_closed != self._grippers[1]
+        ):
+            self._grippers = (msg.gripper_left_closed, msg.gripper_right_closed)
+            self.backend.set_grippers(*self._grippers)
+        self.leader = msg.leader
+        if msg.mode == "hold":
+            self.governor.request_hold()
+            return True
+        res = self.governor.filter_target(now_ns, DualArmTarget(_pose(msg.left), _pose(msg.right)))
+        if not res.accepted:
+            self.counters["target_refused"] += 1
+        return res.accepted
+
+    def on_estop(self, msg: EStop) -> None:
+        if msg.engaged:
+            self.governor.engage_estop(msg.reason or "e-stop")
+        else:
+            self.governor.release_estop()
+
+    # -- the 1 kHz step ----------------------------------------------------------------------
+    def tick(self, now_ns: int) -> None:
+        bm = getattr(self.backend, "model", None)
+        if isinstance(bm, DualArmModel) and bm is not self.model:
+            self.set_model(bm)  # the simulated payload was attached or released
+        reading = self.backend.read()
+        # The pose measured by the last control step (same q up to one tick); FK on the very
+        # first tick, so the governor never starts from an unknown pose and jumps to the goal.
+        current = self._current_pose() or self._pose_now(reading.q_rad)
+        setpoint = self.governor.command(now_ns, current) or current
+        out = compute_control(
+            self.model, self.data, reading.q_rad, reading.dq_rad_s, setpoint, self.gains,
+            self.posture_q,
+        )
+        self._setpoint = setpoint
+        tau = self.governor.filter_torque(reading.q_rad, out.tau_nm)
+        self.backend.command_torque(tau)
+        self._last_out = out
+
+    def _pose_now(self, q: NDArray[np.float64]) -> DualArmTarget:
+        import pinocchio as pin
+
+        pm = self.model.pin_model
+        pin.framesForwardKinematics(pm, self.data, q)
+        return DualArmTarget.from_se3(
+            self.data.oMf[self.model.left_gripper_frame_id],
+            self.data.oMf[self.model.right_gripper_frame_id],
+        )
+
+    def _current_pose(self) -> DualArmTarget | None:
+        if self._last_out is None:
+            return None
+        return DualArmTarget(self._last_out.left.pose, self._last_out.right.pose)
+
+    def set_model(self, model: DualArmModel) -> None:
+        """The backend's model changed (payload attached/released)."""
+        self.model = model
+        self.data = model.create_data()
+
+    # -- output ------------------------------------------------------------------------------
+    def state(self, now_ns: int) -> ArmState:
+        reading = self.backend.read()
+        out = self._last_out
+        cur = self._current_pose() or self._pose_now(reading.q_rad)
+        tgt = self._setpoint or cur
+        gov = self.governor.status
+        status = (
+            "estop"
+            if gov == "estop"
+            else "watchdog"
+            if gov == "watchdog"
+            else "holding"
+            if gov == "holding"
+            else "ok"
+        )
+        if self.fault:
+            status = "fault"
+        sides = {}
+        for name, c, t in (("left", cur.left, tgt.left), ("right", cur.right, tgt.right)):
+            ctrl = (out.left if name == "left" else out.right) if out is not None else None
+            sides[name] = ArmSideState(
+                pose=_msg(c),
+                target=_msg(t),
+                position_error_m=ctrl.position_error_m if ctrl else 0.0,
+                orientation_error_rad=ctrl.orientation_error_rad if ctrl else 0.0,
+                gripper_closed=self._grippers[0 if name == "left" else 1],
+            )
+        tau = np.clip(out.tau_nm if out is not None else np.zeros(14), -999, 999)
+        self._seq += 1
+        counts = {k: int(v) for k, v in self.governor.counts.items()}
+        counts.update({k: int(v) for k, v in self.counters.items()})
+        return ArmState(
+            seq=self._seq,
+            stamp_ns=now_ns,
+            status=status,  # type: ignore[arg-type]
+            q_rad=np.clip(reading.q_rad, -9.9, 9.9),
+            dq_rad_s=np.clip(reading.dq_rad_s, -99, 99),
+            tau_nm=tau,
+            left=sides["left"],
+            right=sides["right"],
+            leader=self.leader,  # type: ignore[arg-type]
+            target_clamped=bool(
+                self.governor.counts.get("workspace", 0) or self.governor.counts.get("jump", 0)
+            ),
+            safety_counts=counts,
+        )

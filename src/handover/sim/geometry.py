@@ -1,0 +1,135 @@
+"""Occlusion geometry: rays from a sensor against capsules and oriented boxes, vectorised.
+
+Every test is "does the segment from the sensor to a point pass through a primitive", with the
+distance along the ray of the first contact (the occluder's depth, which the sensor model needs
+for mixed-depth flicker). Capsules model limbs and arm links; oriented boxes model the carried
+box and ladder parts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = [
+    "Boxes",
+    "Capsules",
+    "RayHits",
+    "cast_rays",
+    "segment_capsule_hits",
+    "segment_box_hits",
+]
+
+F = NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class Capsules:
+    a: F  # (C, 3) segment starts
+    b: F  # (C, 3) segment ends
+    r: F  # (C,) radii
+
+    @staticmethod
+    def empty() -> Capsules:
+        return Capsules(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+
+    def __len__(self) -> int:
+        return int(self.r.shape[0])
+
+
+@dataclass(frozen=True, slots=True)
+class Boxes:
+    center: F  # (B, 3)
+    rotation: F  # (B, 3, 3): columns are the box axes in the world frame
+    half_extent: F  # (B, 3)
+
+    @staticmethod
+    def empty() -> Boxes:
+        return Boxes(np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3)))
+
+    def __len__(self) -> int:
+        return int(self.center.shape[0])
+
+
+@dataclass(frozen=True, slots=True)
+class RayHits:
+    blocked: NDArray[np.bool_]  # (R,)
+    first_hit_m: F  # (R,) distance from the origin to the first contact (inf if none)
+
+
+def segment_capsule_hits(origin: F, targets: F, caps: Capsules, ignore: NDArray[np.bool_] | None,
+                         end_margin_m: float) -> F:
+    """Distance along each ray (origin→target) to the closest approach inside a capsule.
+
+    Returns (R,) distances (inf where no capsule is touched before ``target − end_margin``).
+    ``ignore`` (R, C) masks capsules a ray must not test (a joint's own limb).
+    """
+    R = targets.shape[0]
+    if len(caps) == 0 or R == 0:
+        return np.full(R, np.inf)
+    d1 = targets - origin  # (R,3) ray segments
+    L = np.linalg.norm(d1, axis=1)
+    d1 = d1 * ((np.maximum(L - end_margin_m, 0.0)) / np.maximum(L, 1e-12))[:, None]
+    d2 = caps.b - caps.a  # (C,3)
+    r = origin[None, :] - caps.a  # (C,3) p1 - p2
+    a = np.einsum("ij,ij->i", d1, d1)[:, None]  # (R,1)
+    e = np.einsum("ij,ij->i", d2, d2)[None, :]  # (1,C)
+    f = np.einsum("cj,cj->c", r, d2)[None, :]  # (1,C): d2·r
+    c = d1 @ r.T  # (R,C): d1·r
+    b = d1 @ d2.T  # (R,C)
+    denom = a * e - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(denom > 1e-12, np.clip((b * f - c * e) / denom, 0.0, 1.0), 0.0)
+        t = np.where(e > 1e-12, (b * s + f) / e, 0.0)
+    # clamp t and recompute s (Ericson, Real-Time Collision Detection 5.1.9)
+    t_cl = np.clip(t, 0.0, 1.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(t < 0.0, np.clip(-c / a, 0.0, 1.0),
+                     np.where(t > 1.0, np.clip((b - c) / a, 0.0, 1.0), s))
+    t = t_cl
+    p1 = origin[None, None, :] + s[:, :, None] * d1[:, None, :]
+    p2 = caps.a[None, :, :] + t[:, :, None] * d2[None, :, :]
+    dist2 = np.einsum("rcj,rcj->rc", p1 - p2, p1 - p2)
+    hit = dist2 < (caps.r[None, :] ** 2)
+    if ignore is not None:
+        hit &= ~ignore
+    # depth of contact ≈ closest-approach parameter along the ray, pulled back by the radius
+    depth = s * np.sqrt(a) - caps.r[None, :]
+    depth = np.where(hit, np.maximum(depth, 0.0), np.inf)
+    return depth.min(axis=1)  # type: ignore[no-any-return]
+
+
+def segment_box_hits(origin: F, targets: F, boxes: Boxes, end_margin_m: float) -> F:
+    """Distance along each ray to its entry into an oriented box (slab test)."""
+    R = targets.shape[0]
+    if len(boxes) == 0 or R == 0:
+        return np.full(R, np.inf)
+    d = targets - origin
+    L = np.linalg.norm(d, axis=1)
+    Lm = np.maximum(L - end_margin_m, 0.0)
+    u = d / np.maximum(L, 1e-12)[:, None]
+    # into each box frame: (B, R, 3)
+    o_local = np.einsum("bji,bj->bi", boxes.rotation, origin[None, :] - boxes.center)  # (B,3)
+    u_local = np.einsum("bji,rj->bri", boxes.rotation, u)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / u_local
+        t1 = (-boxes.half_extent[:, None, :] - o_local[:, None, :]) * inv
+        t2 = (boxes.half_extent[:, None, :] - o_local[:, None, :]) * inv
+    t1 = np.nan_to_num(t1, nan=-np.inf)
+    t2 = np.nan_to_num(t2, nan=np.inf)
+    tmin = np.minimum(t1, t2).max(axis=2)  # (B,R)
+    tmax = np.maximum(t1, t2).min(axis=2)
+    hit = (tmax >= np.maximum(tmin, 0.0)) & (tmin <= Lm[None, :])
+    entry = np.where(hit, np.maximum(tmin, 0.0), np.inf)
+    return entry.min(axis=0)  # type: ignore[no-any-return]
+
+
+def cast_rays(origin: F, targets: F, caps: Capsules, boxes: Boxes,
+              ignore: NDArray[np.bool_] | None = None, end_margin_m: float = 0.0) -> RayHits:
+    """Which segments origin→target are blocked, and at what depth the first occluder is."""
+    hc = segment_capsule_hits(origin, targets, caps, ignore, end_margin_m)
+    hb = segment_box_hits(origin, targets, boxes, end_margin_m)
+    first = np.minimum(hc, hb)
+    return RayHits(np.isfinite(first), first)

@@ -1,0 +1,324 @@
+"""Lockstep simulation of one handover: deterministic, seeded, faster than real time.
+
+It calls the very objects the services run (sensor model, fusion engine, planner, arm control
+loop with the simulated backend) on a simulated clock: the controller and dynamics at
+``control_rate_hz``, the planner at ``planner_rate_hz``, each sensor at its own rate and phase
+with its latency, jitter and dropped frames, the fusion on every frame that arrives.
+
+The method under test reaches only the fusion engine; the world, the sensors and the judge never
+see it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field
+from scipy.spatial.transform import Rotation
+
+from handover.msgs import ArmState, BaseState, Calibration, FusedHands, SensorCalibration
+from handover.perception.fusion import FusionEngine, FusionParams
+from handover.planning.strategy import HandoverPlanner, PlannerParams
+from handover.robot.backend import SimArmBackend, SimBox
+from handover.robot.controller import ControllerGains
+from handover.robot.ik import solve_dual_arm_ik
+from handover.robot.loop import ArmControlLoop
+from handover.robot.model import DualArmModel, build_dual_arm_model, build_payload_at_grasp, attach_payload
+from handover.robot.safety import SafetyLimits
+from handover.robot.targets import GripperPose
+from handover.sim.scenario import Scenario
+from handover.sim.sensor_model import SensorModel, body_capsules
+from handover.sim.world import World, arm_segments_in_robot, judge_delivery
+
+__all__ = [
+    "HandoverResult",
+    "SimSettings",
+    "Trace",
+    "build_carry_pose",
+    "build_sim_calibration",
+    "run_handover",
+]
+
+F = NDArray[np.float64]
+
+
+class SimSettings(BaseModel):
+    """The software under test: the same settings models the services load."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    fusion: FusionParams = Field(default_factory=FusionParams)
+    planner: PlannerParams = Field(default_factory=PlannerParams)
+    gains: ControllerGains = Field(default_factory=ControllerGains)
+    safety: SafetyLimits = Field(default_factory=SafetyLimits)
+
+
+@dataclass
+class Trace:
+    """Time series for the paper's figures (robot frame)."""
+
+    t_s: list[float] = field(default_factory=list)
+    sensor_hand: dict[str, list[F]] = field(default_factory=dict)  # left hand per sensor
+    sensor_weight: dict[str, list[float]] = field(default_factory=dict)
+    fused_t_s: list[float] = field(default_factory=list)
+    fused_left: list[F] = field(default_factory=list)
+    true_left: list[F] = field(default_factory=list)
+    weights_left: list[F] = field(default_factory=list)
+    ctrl_t_s: list[float] = field(default_factory=list)
+    desired_left: list[F] = field(default_factory=list)
+    current_left: list[F] = field(default_factory=list)
+    states: list[tuple[float, str]] = field(default_factory=list)
+
+
+@dataclass
+class HandoverResult:
+    experiment: int
+    seed: int
+    success: bool
+    reason: str
+    duration_s: float | None
+    sim_time_s: float
+    error_left_m: float | None = None
+    error_right_m: float | None = None
+    detail: str = ""
+    events: list[tuple[float, str, str, str]] = field(default_factory=list)
+    counters: dict[str, int] = field(default_factory=dict)
+    trace: Trace | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "experiment": self.experiment, "seed": self.seed, "success": self.success,
+            "reason": self.reason, "duration_s": self.duration_s, "sim_time_s": self.sim_time_s,
+            "error_left_m": self.error_left_m, "error_right_m": self.error_right_m,
+            "detail": self.detail,
+        }
+
+
+def build_carry_pose(sc: Scenario) -> tuple[GripperPose, GripperPose]:
+    """Gripper poses holding the box at the scenario's carry position."""
+    c = np.array(sc.robot.carry_box_center_m, dtype=np.float64)
+    l_h, _, l_v = sc.box.size_m
+    top = c + np.array([0.0, 0.0, l_v / 2.0])
+    down = np.array([[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]])
+    R = Rotation.from_euler("y", -sc.robot.grasp_pitch_deg, degrees=True).as_matrix() @ down
+    half = np.array([0.0, l_h / 2.0, 0.0])
+    return GripperPose.from_rotation(top + half, R), GripperPose.from_rotation(top - half, R)
+
+
+_MODEL: DualArmModel | None = None
+_Q0: dict[tuple[float, ...], F] = {}
+
+
+def _free_model() -> DualArmModel:
+    global _MODEL
+    if _MODEL is None:
+        _MODEL = build_dual_arm_model()
+    return _MODEL
+
+
+def _carry_q(sc: Scenario, model: DualArmModel) -> F:
+    """The carry configuration: IK from several deterministic seeds, keeping the solution
+    farthest from the joint limits (a redundant arm has many; one near a limit cannot move on)."""
+    key = (*sc.robot.carry_box_center_m, *sc.box.size_m, sc.robot.grasp_pitch_deg)
+    q = _Q0.get(key)
+    if q is None:
+        left, right = build_carry_pose(sc)
+        lo, hi = model.lower_position_limit_rad, model.upper_position_limit_rad
+        mirror = np.array([-1.0, 1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
+        rng = np.random.default_rng(0)
+        best: tuple[float, F] | None = None
+        for _ in range(40):
+            half = rng.uniform(lo[:7] * 0.8, hi[:7] * 0.8)
+            qs, ok, _err = solve_dual_arm_ik(model, left, right, np.concatenate([half, half * mirror]),
+                                             max_iterations=300)
+            if ok:
+                margin = float(np.min(np.minimum(qs - lo, hi - qs)))
+                if best is None or margin > best[0]:
+                    best = (margin, qs)
+        if best is None:
+            raise ValueError(f"scenario {sc.name!r}: the carry pose is out of the arms' reach")
+        q = best[1]
+        _Q0[key] = q
+    return q.copy()
+
+
+def build_sim_calibration(sc: Scenario, rng: np.random.Generator) -> Calibration:
+    """The calibration the fusion is given: the true mounts plus a drawn calibration error."""
+    from handover.sim.sensor_model import camera_rotation_in_base
+
+    ce = sc.calibration_error
+    sensors = []
+    for s in sc.sensors:
+        R = camera_rotation_in_base(s.pitch_deg, s.yaw_deg)
+        dR = Rotation.from_rotvec(rng.normal(0.0, np.radians(ce.rotation_sigma_deg), 3))
+        Rc = dR.as_matrix() @ R
+        t = np.array(s.position_in_robot_m) + rng.normal(0.0, ce.translation_sigma_m, 3)
+        x, y, z, w = Rotation.from_matrix(Rc).as_quat()
+        sensors.append(SensorCalibration(sensor_id=s.sensor_id, position_in_robot_m=t,
+                                         orientation_in_robot_wxyz=np.array([w, x, y, z]),
+                                         method="scenario"))
+    return Calibration(calibration_id="sim", created_ns=0, reference_sensor=sc.sensors[0].sensor_id,
+                       sensors=tuple(sensors), note="true mounts with drawn calibration error")
+
+
+def run_handover(sc: Scenario, experiment: int, seed: int, settings: SimSettings,
+                 trace: bool = False) -> HandoverResult:
+    world = World(sc, experiment, seed)
+    exp = sc.experiment(experiment)
+    free = _free_model()
+    q0 = _carry_q(sc, free)
+    l_h, _, l_v = sc.box.size_m
+    left0, right0 = build_carry_pose(sc)
+    box_centre = 0.5 * (left0.position_in_robot_m + right0.position_in_robot_m) - np.array([0, 0, l_v / 2])
+    payload = build_payload_at_grasp(free, q0, sc.box.mass_kg, box_centre)
+    model = attach_payload(free, payload)
+    dt = 1.0 / sc.timing.control_rate_hz
+    backend = SimArmBackend(model, q0, dt_s=dt,
+                            box=SimBox(sc.box.mass_kg, box_centre, width_m=l_h))
+    loop = ArmControlLoop(model, backend, settings.gains, settings.safety, posture_q=q0)
+    seg_data = free.create_data()
+
+    calibration = build_sim_calibration(sc, world.rng_calibration)
+    fusion = FusionEngine(sc.sensor_ids, calibration, settings.fusion)
+    planner = HandoverPlanner(settings.planner)
+    sensors = [SensorModel(s, world.sensor_rngs[i], sc.receiver.hand_radius_m)
+               for i, s in enumerate(sc.sensors)]
+    trng = world.rng_timing
+    next_capture = [float(trng.uniform(0.0, 1.0 / s.rate_hz)) for s in sc.sensors]
+    clock_offset = [float(trng.uniform(s.clock_offset_s.lo, s.clock_offset_s.hi)) for s in sc.sensors]
+    in_flight: list[tuple[float, int, Any]] = []  # (arrival time, sensor index, frame)
+
+    tr = Trace() if trace else None
+    if tr is not None:
+        for s in sc.sensors:
+            tr.sensor_hand[s.sensor_id] = []
+            tr.sensor_weight[s.sensor_id] = []
+
+    hands: FusedHands | None = None
+    hands_recv: int | None = None
+    arm_state: ArmState | None = None
+    base_state: BaseState | None = None
+    planner_every = max(1, round(sc.timing.control_rate_hz / sc.timing.planner_rate_hz))
+    handover_start: float | None = None
+    limit = sc.judge.time_limit_s
+    events: list[tuple[float, str, str, str]] = []
+    last_state = planner.state
+    k = 0
+    result: HandoverResult | None = None
+    base_seq = 0
+    # The carry pose is reached when the approach starts; allow the approach its own budget.
+    approach_budget_s = sc.timing.pickup_s + 2.0 * (
+        sc.robot.start_distance_m.hi / sc.robot.base_speed_m_s
+        + sc.robot.base_speed_m_s / sc.robot.base_accel_m_s2) + 5.0
+    while result is None:
+        t = k * dt
+        now_ns = int(round(t * 1e9))
+        # -- world: base and arms ----------------------------------------------------------
+        world.base.step(dt)
+        if handover_start is None and planner.state not in ("initialise", "pick_up") and \
+                world.base.goal_id > 0 and world.base.reached_id == world.base.goal_id:
+            handover_start = t
+            world.receiver.start_handover(t)
+        # -- sensors ---------------------------------------------------------------------
+        for i, s in enumerate(sc.sensors):
+            if t + 1e-12 >= next_capture[i]:
+                tc = next_capture[i]
+                next_capture[i] += 1.0 / s.rate_hz
+                if trng.random() < s.drop_probability:
+                    continue
+                segs = arm_segments_in_robot(backend.model, seg_data, backend.read().q_rad)
+                gl, gr = backend.gripper_poses()
+                world.set_arms(segs, (np.asarray(gl.translation), np.asarray(gr.translation))
+                               if backend.payload is not None else None)
+                joints, orient = world.receiver.joints(tc)
+                caps_env, boxes = world.occluders()
+                body = body_capsules(joints, world.body_radii)
+                model_s = sensors[i]
+                pose = model_s.pose_in_world(world.base.pose, world.base_height_m)
+                host_ns = int(round((tc + clock_offset[i]) * 1e9))
+                frame = model_s.capture(tc, host_ns, pose, joints, orient, body, caps_env, boxes)
+                arrive = tc + s.latency_s + float(trng.uniform(0.0, s.latency_jitter_s))
+                in_flight.append((arrive, i, frame))
+        if in_flight:
+            in_flight.sort(key=lambda x: x[0])
+            while in_flight and in_flight[0][0] <= t:
+                _, i, frame = in_flight.pop(0)
+                # receive clock: the robot host's, where the sensor hosts' clocks are offset
+                out = fusion.on_frame(frame, now_ns)
+                if out is not None:
+                    hands, hands_recv = out, now_ns
+                    if tr is not None:
+                        _trace_fusion(tr, t, out, world, fusion)
+        # -- planner at its rate ---------------------------------------------------------
+        if k % planner_every == 0:
+            arm_state = loop.state(now_ns)
+            base_seq += 1
+            base_state = world.base.state_msg(base_seq, now_ns)
+            po = planner.step(now_ns, hands, hands_recv, arm_state, base_state)
+            if po.base_command is not None:
+                world.base.command(po.base_command)
+            if po.arm_target is not None:
+                loop.on_target(now_ns, po.arm_target)
+            for e in po.events:
+                events.append((t, e.from_state, e.to_state, e.reason))
+            if tr is not None and planner.desired:
+                tr.ctrl_t_s.append(t)
+                tr.desired_left.append(planner.desired["left"].position_in_robot_m.copy())
+                tr.current_left.append(np.asarray(arm_state.left.pose.position_in_robot_m).copy())
+            if planner.state != last_state:
+                last_state = planner.state
+                if tr is not None:
+                    tr.states.append((t, last_state))
+                if last_state == "release" and world.box_held:
+                    gl, gr = backend.gripper_poses()
+                    tl, trh = world.true_hands_in_robot(t)
+                    j = judge_delivery((np.asarray(gl.translation), np.asarray(gr.translation)),
+                                       (tl, trh), world.receiver.true_palm_mode(), planner._mode,
+                                       l_h, l_v, settings.planner.offset_m, sc.judge.tolerance_m)
+                    world.release_box()
+                    dur = t - handover_start if handover_start is not None else None
+                    result = HandoverResult(experiment, seed, j.success, j.reason, dur, t,
+                                            j.error_left_m, j.error_right_m, j.detail)
+                    break
+                if last_state == "aborted":
+                    result = HandoverResult(experiment, seed, False, "safety_stop", None, t,
+                                            detail=planner.reason)
+                    break
+            if arm_state.status in ("estop", "fault"):
+                result = HandoverResult(experiment, seed, False, "safety_stop", None, t,
+                                        detail=f"arm {arm_state.status}")
+                break
+        # -- arm control at 1 kHz --------------------------------------------------------
+        loop.tick(now_ns)
+        k += 1
+        if handover_start is None and t > approach_budget_s:
+            result = HandoverResult(experiment, seed, False, "approach_failed", None, t,
+                                    detail=f"planner stuck in {planner.state}")
+        elif handover_start is not None and t - handover_start > limit:
+            reason = "timeout_tracking_lost" if planner.state == "return_to_base" else \
+                "timeout_not_converged"
+            result = HandoverResult(experiment, seed, False, reason, None, t,
+                                    detail=f"state {planner.state}, delivery error "
+                                           f"{planner.delivery_error_m * 100:.1f} cm")
+    result.events = events
+    result.counters = dict(fusion.counters) | {f"safety_{k_}": v for k_, v in loop.governor.counts.items() if v}
+    result.trace = tr
+    del exp
+    return result
+
+
+def _trace_fusion(tr: Trace, t: float, out: FusedHands, world: World, fusion: FusionEngine) -> None:
+    tr.fused_t_s.append(t)
+    tr.fused_left.append(np.asarray(out.left.position_in_robot_m).copy())
+    tr.weights_left.append(np.asarray(out.left.weights).copy())
+    tl, _ = world.true_hands_in_robot(t)
+    tr.true_left.append(tl)
+    for f in fusion._fronts:  # noqa: SLF001 - tracing reads the per-sensor views
+        v = f.views["left"]
+        tr.sensor_hand[f.sensor_id].append(
+            v.position_in_robot_m.copy() if v.position_in_robot_m is not None else np.full(3, math.nan))
+        tr.sensor_weight[f.sensor_id].append(v.weight)

@@ -1,0 +1,284 @@
+"""The simulated scene, from a TOML scenario file. Every parameter lives in the file.
+
+No field has a default here: a scenario states everything it assumes, and a typo or a missing
+value is an error naming the field. ``Range`` values are ``[low, high]`` and drawn uniformly per
+repetition (seeded); scalars are fixed. The packaged ``default.toml`` documents where each value
+comes from (sensor specification, anthropometry, physics).
+"""
+
+from __future__ import annotations
+
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Literal, Self
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from handover.config import ConfigError, format_validation_error
+
+__all__ = [
+    "BoxSpec",
+    "ExperimentSpec",
+    "JudgeSpec",
+    "LadderPart",
+    "MoveSpec",
+    "NoiseSpec",
+    "Range",
+    "ReceiverSpec",
+    "RobotSpec",
+    "Scenario",
+    "SensorSpec",
+    "TimingSpec",
+    "TrackerSpec",
+    "load_scenario",
+    "packaged_scenarios",
+]
+
+Pos = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+NonNeg = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+Real = Annotated[float, Field(allow_inf_nan=False)]
+Vec3 = tuple[Real, Real, Real]
+
+
+class _Spec(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class Range(_Spec):
+    lo: Real
+    hi: Real
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_pair(cls, v: object) -> object:
+        if isinstance(v, list | tuple):
+            if len(v) != 2:
+                raise ValueError(f"a range is [low, high], got {v!r}")
+            return {"lo": v[0], "hi": v[1]}
+        if isinstance(v, int | float):
+            return {"lo": v, "hi": v}
+        return v
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Self:
+        if self.hi < self.lo:
+            raise ValueError(f"range low {self.lo} is above high {self.hi}")
+        return self
+
+
+class TimingSpec(_Spec):
+    #: Arm controller and dynamics integration rate (Baxter's torque loop runs at 1 kHz).
+    control_rate_hz: Pos
+    planner_rate_hz: Pos
+    #: Pick-up (grippers close, grasp transform stored) before the approach starts.
+    pickup_s: NonNeg
+
+
+class BoxSpec(_Spec):
+    #: l_h (between the grippers), depth (towards the receiver), l_v (height).
+    size_m: tuple[Pos, Pos, Pos]
+    mass_kg: Pos
+
+
+class RobotSpec(_Spec):
+    #: Height of Baxter's base frame above the floor on its mobile platform.
+    base_height_m: Pos
+    #: Gripper approach axis tilted forward from straight down (deg), fixed by the grasp.
+    grasp_pitch_deg: Real
+    #: Box centre in the robot frame while carried (before and after the handover).
+    carry_box_center_m: Vec3
+    #: Distance from the robot origin to the receiver (feet centre) when the approach starts.
+    start_distance_m: Range
+    base_speed_m_s: Pos
+    base_accel_m_s2: Pos
+    #: Arm link capsule radii (m) for occlusion, by link: upper shoulder, elbow, forearm, wrist.
+    link_radius_m: Pos
+    gripper_radius_m: Pos
+
+
+class LadderPart(_Spec):
+    """An oriented box in the receiver's feet frame (x towards the robot, y left, z up)."""
+
+    center_m: Vec3
+    half_extent_m: tuple[Pos, Pos, Pos]
+
+
+class ReceiverSpec(_Spec):
+    height_m: Range
+    step_height_m: Range
+    #: Hands' centre: forward reach from the shoulders' plane, spacing (height: per experiment).
+    hands_reach_m: Range
+    hands_spacing_m: Range
+    hands_lateral_offset_m: Range
+    #: Left-right tilt of the hands' line (rad): the box follows d_xy.
+    hands_yaw_rad: Range
+    #: Postural sway (whole body) amplitude and frequency; hand tremor amplitude and frequency.
+    sway_amplitude_m: Range
+    sway_frequency_hz: Range
+    tremor_amplitude_m: NonNeg
+    tremor_frequency_hz: Range
+    #: Slow wander of the held hands: per axis, a sum of three sinusoids (smooth like real
+    #: movement, bounded jerk) with this total std and frequencies drawn from the range.
+    hand_wander_amplitude_m: NonNeg
+    hand_wander_frequency_hz: Range
+    #: Time the receiver takes to raise the hands into place at the start.
+    raise_s: Pos
+    ladder: tuple[LadderPart, ...]
+    #: Radii of body capsules used for self-occlusion: torso, upper arm, forearm, thigh, shank,
+    #: head; and the hand (sampled for partial visibility).
+    torso_radius_m: Pos
+    upper_arm_radius_m: Pos
+    forearm_radius_m: Pos
+    thigh_radius_m: Pos
+    shank_radius_m: Pos
+    head_radius_m: Pos
+    hand_radius_m: Pos
+
+
+class MoveSpec(_Spec):
+    """The mid-way change of handover location (experiments 3 and 4)."""
+
+    after_s: Range
+    duration_s: Range
+    #: Magnitudes; x and z take a random sign, y is signed already.
+    dx_m: Range
+    dy_m: Range
+    dz_m: Range
+
+
+class ExperimentSpec(_Spec):
+    palm: Literal["up", "down"]
+    move: bool
+    #: Height of the hands' centre above the floor for this preference.
+    hands_height_m: Range
+
+
+class NoiseSpec(_Spec):
+    white_sigma_m: NonNeg
+    correlated_sigma_m: NonNeg
+    correlation_time_s: Pos
+    #: Systematic error bound: constant part + fraction of distance (spec: 11 mm + 0.1 %).
+    systematic_const_m: NonNeg
+    systematic_fraction: NonNeg
+
+
+class TrackerSpec(_Spec):
+    """How the body tracker behaves as a joint's line of sight closes (see sensor_model)."""
+
+    #: Visible fraction at or above which a joint is measured normally.
+    full_visibility: Annotated[float, Field(gt=0.0, le=1.0)]
+    #: At or below this the joint is hidden: its last output is repeated.
+    hidden_visibility: Annotated[float, Field(ge=0.0, lt=1.0)]
+    #: Per-frame probability, at zero visibility, that a partially seen joint's depth snaps to
+    #: the occluder in front of it (mixed pixels); scales with the hidden fraction.
+    flicker_probability: Annotated[float, Field(ge=0.0, le=1.0)]
+    #: Largest depth snap (m).
+    flicker_max_m: NonNeg
+    #: How fast a partially seen joint's estimate follows the truth: fraction per frame at full
+    #: visibility; it scales with the visible fraction (the tracker leans on its body prior).
+    follow_gain: Annotated[float, Field(gt=0.0, le=1.0)]
+    #: Random drift of predicted (partially or fully hidden) joints, m/√s.
+    drift_sigma_m: NonNeg
+    #: The body is lost when fewer than this fraction of torso joints is visible...
+    body_min_visible_fraction: Annotated[float, Field(gt=0.0, le=1.0)]
+    #: ...for this long, and found again after this long above it.
+    body_lost_after_s: NonNeg
+    body_found_after_s: NonNeg
+    #: Sample points on a sphere around hand joints for the visible fraction.
+    hand_samples: Annotated[int, Field(ge=1, le=64)]
+
+
+class SensorSpec(_Spec):
+    sensor_id: str = Field(pattern=r"^[a-z][a-z0-9_]{0,31}$")
+    #: Mount on the robot (robot frame) and aim: pitch > 0 looks up, yaw > 0 looks left.
+    position_in_robot_m: Vec3
+    pitch_deg: Real
+    yaw_deg: Real
+    fov_horizontal_deg: Annotated[float, Field(gt=0.0, lt=180.0)]
+    fov_vertical_deg: Annotated[float, Field(gt=0.0, lt=180.0)]
+    range_m: tuple[Pos, Pos]
+    rate_hz: Pos
+    latency_s: NonNeg
+    latency_jitter_s: NonNeg
+    drop_probability: Annotated[float, Field(ge=0.0, lt=1.0)]
+    #: Offset of the sensor host's clock (uniform per repetition); the fusion aligns on host time.
+    clock_offset_s: Range
+    noise: NoiseSpec
+    tracker: TrackerSpec
+
+
+class CalibrationErrorSpec(_Spec):
+    """Error of the calibration the fusion is given, drawn per repetition and sensor."""
+
+    translation_sigma_m: NonNeg
+    rotation_sigma_deg: NonNeg
+
+
+class JudgeSpec(_Spec):
+    tolerance_m: Pos
+    time_limit_s: Pos
+
+
+class Scenario(_Spec):
+    name: str
+    description: str
+    timing: TimingSpec
+    box: BoxSpec
+    robot: RobotSpec
+    receiver: ReceiverSpec
+    move: MoveSpec
+    experiments: dict[str, ExperimentSpec]
+    sensors: tuple[SensorSpec, ...] = Field(min_length=1)
+    calibration_error: CalibrationErrorSpec
+    judge: JudgeSpec
+
+    @model_validator(mode="after")
+    def _check(self) -> Self:
+        ids = [s.sensor_id for s in self.sensors]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"duplicate sensor ids {ids}")
+        for k in self.experiments:
+            if k not in {"1", "2", "3", "4"}:
+                raise ValueError(f"experiments are keyed '1'..'4', got {k!r}")
+        return self
+
+    def experiment(self, n: int) -> ExperimentSpec:
+        try:
+            return self.experiments[str(n)]
+        except KeyError:
+            raise ValueError(
+                f"experiment {n} is not in scenario {self.name!r}; it defines "
+                f"{', '.join(sorted(self.experiments))}") from None
+
+    @property
+    def sensor_ids(self) -> tuple[str, ...]:
+        return tuple(s.sensor_id for s in self.sensors)
+
+
+def packaged_scenarios() -> list[str]:
+    root = resources.files("handover.scenarios")
+    return sorted(p.name.removesuffix(".toml") for p in root.iterdir() if p.name.endswith(".toml"))
+
+
+def load_scenario(source: str | Path = "default") -> Scenario:
+    """A scenario from a TOML file, or a packaged one by name."""
+    src = str(source)
+    if src in packaged_scenarios() and not Path(src).exists():
+        text = resources.files("handover.scenarios").joinpath(f"{src}.toml").read_text()
+        label = f"packaged scenario {src!r}"
+    else:
+        path = Path(src)
+        if not path.is_file():
+            raise ConfigError(f"{src!r}: no such scenario file; packaged scenarios: "
+                              f"{', '.join(packaged_scenarios())}")
+        text = path.read_text()
+        label = str(path)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{label}: not valid TOML: {exc}") from None
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(exc, label)) from None

@@ -1,0 +1,267 @@
+"""A body-tracking depth sensor (Azure Kinect + K4ABT) observing the simulated world.
+
+Geometry decides everything: a joint is seen when it is inside the field of view and range and
+the rays from the sensor to it (several sample points on a sphere for hands) miss the box, the
+arm links, the ladder and the receiver's own limbs. How the tracker then behaves follows what the
+real one does (SPEC §3):
+
+* fully seen: MEDIUM confidence (K4ABT 1.x reports MEDIUM for measured joints), the true
+  position plus a systematic bias (< 11 mm + 0.1 % of distance, the spec), temporally correlated
+  noise and a small white jitter;
+* partly seen: LOW confidence; the estimate follows the truth only as fast as the visible
+  fraction allows and drifts (the tracker leans on its body prior), and mixed depth pixels at the
+  occluder's edge make it snap towards the occluder now and then, more often the more is hidden:
+  the flicker (high jerk) that the paper's weights detect before the data goes null;
+* hidden: LOW confidence and the previous output repeated exactly;
+* when too little of the torso is seen for a while, the body is lost and frames come empty.
+
+The model never sees which fusion method consumes its frames.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from handover.k4abt import NUM_JOINTS, Confidence, Joint
+from handover.msgs import Body, BodyFrame
+from handover.sim.geometry import Boxes, Capsules, cast_rays
+from handover.sim.scenario import SensorSpec
+
+__all__ = [
+    "BODY_CAPSULES",
+    "HAND_LIKE",
+    "TORSO_JOINTS",
+    "SensorModel",
+    "SensorPose",
+    "body_capsules",
+    "camera_rotation_in_base",
+    "fibonacci_sphere",
+]
+
+F = NDArray[np.float64]
+
+TORSO_JOINTS = (Joint.PELVIS, Joint.SPINE_NAVEL, Joint.SPINE_CHEST, Joint.NECK,
+                Joint.SHOULDER_LEFT, Joint.SHOULDER_RIGHT, Joint.HIP_LEFT, Joint.HIP_RIGHT,
+                Joint.HEAD)
+HAND_LIKE = (Joint.WRIST_LEFT, Joint.HAND_LEFT, Joint.HANDTIP_LEFT, Joint.THUMB_LEFT,
+             Joint.WRIST_RIGHT, Joint.HAND_RIGHT, Joint.HANDTIP_RIGHT, Joint.THUMB_RIGHT)
+
+#: (from joint, to joint, radius attribute of ReceiverSpec) for self-occlusion.
+BODY_CAPSULES: tuple[tuple[Joint, Joint, str], ...] = (
+    (Joint.PELVIS, Joint.SPINE_CHEST, "torso_radius_m"),
+    (Joint.HEAD, Joint.HEAD, "head_radius_m"),
+    (Joint.SHOULDER_LEFT, Joint.ELBOW_LEFT, "upper_arm_radius_m"),
+    (Joint.SHOULDER_RIGHT, Joint.ELBOW_RIGHT, "upper_arm_radius_m"),
+    (Joint.ELBOW_LEFT, Joint.WRIST_LEFT, "forearm_radius_m"),
+    (Joint.ELBOW_RIGHT, Joint.WRIST_RIGHT, "forearm_radius_m"),
+    (Joint.HIP_LEFT, Joint.KNEE_LEFT, "thigh_radius_m"),
+    (Joint.HIP_RIGHT, Joint.KNEE_RIGHT, "thigh_radius_m"),
+    (Joint.KNEE_LEFT, Joint.ANKLE_LEFT, "shank_radius_m"),
+    (Joint.KNEE_RIGHT, Joint.ANKLE_RIGHT, "shank_radius_m"),
+)
+
+# Joints a limb capsule must not hide: its own end points, and the trunk for joints on it.
+_OWN: dict[int, set[int]] = {}
+for _ci, (_a, _b, _) in enumerate(BODY_CAPSULES):
+    for _j in (_a, _b):
+        _OWN.setdefault(int(_j), set()).add(_ci)
+for _j in (Joint.SPINE_NAVEL, Joint.SPINE_CHEST, Joint.CLAVICLE_LEFT, Joint.CLAVICLE_RIGHT,
+           Joint.HIP_LEFT, Joint.HIP_RIGHT, Joint.SHOULDER_LEFT, Joint.SHOULDER_RIGHT):
+    _OWN.setdefault(int(_j), set()).add(0)
+for _j in (Joint.NOSE, Joint.EYE_LEFT, Joint.EYE_RIGHT, Joint.EAR_LEFT, Joint.EAR_RIGHT,
+           Joint.NECK):
+    _OWN.setdefault(int(_j), set()).add(1)
+# A hand is attached to its forearm: the forearm's end cap at the wrist is not in front of it.
+for _side, _fore in (("LEFT", 4), ("RIGHT", 5)):
+    for _name in ("HAND", "HANDTIP", "THUMB"):
+        _OWN.setdefault(int(Joint[f"{_name}_{_side}"]), set()).add(_fore)
+
+
+def fibonacci_sphere(n: int) -> F:
+    """``n`` roughly uniform unit vectors (deterministic)."""
+    if n == 1:
+        return np.zeros((1, 3))
+    i = np.arange(n) + 0.5
+    phi = np.arccos(1 - 2 * i / n)
+    theta = np.pi * (1 + 5**0.5) * i
+    return np.column_stack([np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)])
+
+
+def camera_rotation_in_base(pitch_deg: float, yaw_deg: float) -> F:
+    """base_R_camera for a K4A camera (x right, y down, z forward) aimed by pitch/yaw."""
+    M = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # columns: cam x,y,z
+    aim = Rotation.from_euler("zy", [yaw_deg, -pitch_deg], degrees=True).as_matrix()
+    return aim @ M  # type: ignore[no-any-return]
+
+
+@dataclass(frozen=True, slots=True)
+class SensorPose:
+    """world_T_camera."""
+
+    rotation: F
+    position_m: F
+
+    def to_camera(self, p_world: F) -> F:
+        return (p_world - self.position_m) @ self.rotation
+
+
+def body_capsules(joints_world: F, radii: dict[str, float]) -> Capsules:
+    a = np.array([joints_world[x] for x, _, _ in BODY_CAPSULES])
+    b = np.array([joints_world[y] for _, y, _ in BODY_CAPSULES])
+    r = np.array([radii[name] for _, _, name in BODY_CAPSULES])
+    return Capsules(a, b, r)
+
+
+class SensorModel:
+    """One simulated sensor. ``capture`` is called at each of its frame times."""
+
+    def __init__(self, spec: SensorSpec, rng: np.random.Generator, hand_radius_m: float) -> None:
+        self.spec = spec
+        self.rng = rng
+        n = spec.noise
+        self.base_R_cam = camera_rotation_in_base(spec.pitch_deg, spec.yaw_deg)
+        self.base_p_cam = np.array(spec.position_in_robot_m, dtype=np.float64)
+        dirs = rng.normal(size=(NUM_JOINTS, 3))
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        self.bias_const = dirs * rng.uniform(0.0, n.systematic_const_m, (NUM_JOINTS, 1))
+        self.corr = rng.normal(0.0, n.correlated_sigma_m, (NUM_JOINTS, 3))
+        self.est: F | None = None  # tracker's current joint estimates (camera frame)
+        self.out: F | None = None  # last output positions (camera frame)
+        self.tracked = False
+        self._below_since: float | None = None
+        self._above_since: float | None = None
+        self.t_last: float | None = None
+        self.seq = 0
+        self.clock_offset_ns = 0
+        self.hand_radius_m = hand_radius_m
+        self.sphere = fibonacci_sphere(spec.tracker.hand_samples)
+        half_h = np.tan(np.radians(spec.fov_horizontal_deg / 2))
+        half_v = np.tan(np.radians(spec.fov_vertical_deg / 2))
+        self._tan_fov = (half_h, half_v)
+        # ray list: one per joint, plus hand_samples-1 extra per hand-like joint
+        owners = list(range(NUM_JOINTS))
+        offsets = [np.zeros(3)] * NUM_JOINTS
+        for j in HAND_LIKE:
+            for v in self.sphere[1:] if len(self.sphere) > 1 else []:
+                owners.append(int(j))
+                offsets.append(v * hand_radius_m)
+        if len(self.sphere) > 1:
+            # the centre ray of hand-like joints also counts; replace its offset by sample 0
+            for j in HAND_LIKE:
+                offsets[int(j)] = self.sphere[0] * hand_radius_m
+        self._owners = np.array(owners)
+        self._offsets = np.array(offsets)
+        self._counts = np.bincount(self._owners, minlength=NUM_JOINTS).astype(np.float64)
+        self._ignore_body = np.zeros((len(owners), len(BODY_CAPSULES)), dtype=bool)
+        for r, j in enumerate(owners):
+            for c in _OWN.get(j, ()):
+                self._ignore_body[r, c] = True
+
+    def pose_in_world(self, base_pose: F, base_height_m: float) -> SensorPose:
+        x, y, yaw = base_pose
+        Rz = Rotation.from_euler("z", yaw).as_matrix()
+        return SensorPose(Rz @ self.base_R_cam,
+                          np.array([x, y, base_height_m]) + Rz @ self.base_p_cam)
+
+    # -- visibility ---------------------------------------------------------------------------
+    def visibility(self, pose: SensorPose, joints_world: F, body: Capsules, occ_caps: Capsules,
+                   occ_boxes: Boxes) -> tuple[F, F, F]:
+        """Visible fraction per joint, distance per joint, occluder gap per joint (m)."""
+        targets = joints_world[self._owners] + self._offsets
+        cam = pose.to_camera(targets)
+        z = cam[:, 2]
+        th, tv = self._tan_fov
+        lo, hi = self.spec.range_m
+        dist = np.linalg.norm(cam, axis=1)
+        in_view = (z > 0) & (np.abs(cam[:, 0]) <= th * z) & (np.abs(cam[:, 1]) <= tv * z) & \
+                  (dist >= lo) & (dist <= hi)
+        margin = 0.02
+        hits_env = cast_rays(pose.position_m, targets, occ_caps, occ_boxes, end_margin_m=margin)
+        hits_body = cast_rays(pose.position_m, targets, body, Boxes.empty(),
+                              ignore=self._ignore_body, end_margin_m=margin)
+        blocked = hits_env.blocked | hits_body.blocked
+        first = np.minimum(hits_env.first_hit_m, hits_body.first_hit_m)
+        seen = (in_view & ~blocked).astype(np.float64)
+        frac = np.bincount(self._owners, weights=seen, minlength=NUM_JOINTS) / self._counts
+        gap_ray = np.where(np.isfinite(first), np.maximum(dist - first, 0.0), 0.0)
+        gap = np.zeros(NUM_JOINTS)
+        np.maximum.at(gap, self._owners, gap_ray)
+        return frac, dist[:NUM_JOINTS], gap
+
+    # -- one frame ------------------------------------------------------------------------------
+    def capture(self, t_s: float, host_time_ns: int, pose: SensorPose, joints_world: F,
+                orient_world: F, body: Capsules, occ_caps: Capsules, occ_boxes: Boxes) -> BodyFrame:
+        sp, tk, nz = self.spec, self.spec.tracker, self.spec.noise
+        dt = (t_s - self.t_last) if self.t_last is not None else 1.0 / sp.rate_hz
+        self.t_last = t_s
+        frac, dist, gap = self.visibility(pose, joints_world, body, occ_caps, occ_boxes)
+        torso_frac = float(np.mean(frac[list(TORSO_JOINTS)] >= 0.5))
+        self._update_tracking(t_s, torso_frac)
+        self.seq += 1
+        frame_kw = dict(sensor_id=sp.sensor_id, seq=self.seq,
+                        sensor_time_ns=max(int(t_s * 1e9), 0),
+                        host_time_ns=max(host_time_ns, 0))
+        a = np.exp(-dt / nz.correlation_time_s)
+        self.corr = a * self.corr + self.rng.normal(
+            0.0, nz.correlated_sigma_m * np.sqrt(1 - a * a), (NUM_JOINTS, 3))
+        if not self.tracked:
+            self.est = None
+            self.out = None
+            return BodyFrame(bodies_in_view=0, body=None, **frame_kw)  # type: ignore[arg-type]
+        true_cam = pose.to_camera(joints_world)
+        ray = true_cam / np.maximum(np.linalg.norm(true_cam, axis=1, keepdims=True), 1e-9)
+        meas = (true_cam + self.bias_const + ray * (nz.systematic_fraction * dist)[:, None]
+                + self.corr + self.rng.normal(0.0, nz.white_sigma_m, (NUM_JOINTS, 3)))
+        if self.est is None or self.out is None:
+            self.est = meas.copy()
+            self.out = meas.copy()
+        full = frac >= tk.full_visibility
+        hidden = frac <= tk.hidden_visibility
+        partial = ~full & ~hidden
+        est = self.est
+        est[full] = meas[full]
+        if partial.any():
+            g = np.clip(tk.follow_gain * frac[partial], 0.0, 1.0)[:, None]
+            est[partial] += g * (meas[partial] - est[partial])
+            est[partial] += self.rng.normal(0.0, tk.drift_sigma_m * np.sqrt(dt),
+                                            (int(partial.sum()), 3))
+        out = est.copy()
+        if partial.any():
+            idx = np.flatnonzero(partial)
+            p_flick = tk.flicker_probability * (1.0 - frac[idx])
+            flick = self.rng.random(idx.size) < p_flick
+            if flick.any():
+                fi = idx[flick]
+                snap = np.minimum(gap[fi], tk.flicker_max_m) * self.rng.random(fi.size)
+                out[fi] -= ray[fi] * snap[:, None]  # towards the sensor: the occluder's depth
+        out[hidden] = self.out[hidden]  # the tracker repeats what it cannot see
+        self.out = out
+        conf = np.full(NUM_JOINTS, int(Confidence.MEDIUM), dtype=np.uint8)
+        conf[~full] = int(Confidence.LOW)
+        # orientations: world → camera
+        wx = orient_world[:, [1, 2, 3, 0]]
+        q_cam = (Rotation.from_matrix(pose.rotation.T) * Rotation.from_quat(wx)).as_quat()
+        q_wxyz = q_cam[:, [3, 0, 1, 2]]
+        body_msg = Body(body_id=1, position_in_camera_m=out.astype(np.float32),
+                        orientation_in_camera_wxyz=q_wxyz.astype(np.float32), confidence=conf)
+        return BodyFrame(bodies_in_view=1, body=body_msg, **frame_kw)  # type: ignore[arg-type]
+
+    def _update_tracking(self, t_s: float, torso_frac: float) -> None:
+        tk = self.spec.tracker
+        ok = torso_frac >= tk.body_min_visible_fraction
+        if ok:
+            self._below_since = None
+            if self._above_since is None:
+                self._above_since = t_s
+            if not self.tracked and t_s - self._above_since >= tk.body_found_after_s:
+                self.tracked = True
+        else:
+            self._above_since = None
+            if self._below_since is None:
+                self._below_since = t_s
+            if self.tracked and t_s - self._below_since >= tk.body_lost_after_s:
+                self.tracked = False

@@ -1,0 +1,246 @@
+"""The simulated world: receiver, ladder, mobile base, box and the arms' occluding links.
+
+World frame: floor at z = 0; x from the robot's start position towards the receiver. The robot
+frame is Baxter's base frame, ``base_height_m`` above the floor, moved by the mobile base.
+Pure and deterministic: time comes in as an argument, randomness from the generator given.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from handover.msgs import BaseCommand, BaseState
+from handover.planning.location import compute_handover_location
+from handover.robot.model import DualArmModel
+from handover.sim.geometry import Boxes, Capsules
+from handover.sim.human import ReceiverModel, draw_receiver
+from handover.sim.scenario import Scenario
+
+__all__ = [
+    "ARM_LINK_FRAMES",
+    "BaseMotion",
+    "Judgement",
+    "World",
+    "arm_segments_in_robot",
+    "box_pose_from_grippers",
+    "judge_delivery",
+]
+
+F = NDArray[np.float64]
+
+#: Frames along each arm; consecutive pairs are the link capsules used for occlusion.
+ARM_LINK_FRAMES: dict[str, tuple[str, ...]] = {
+    side: tuple(f"{side}_{n}" for n in ("upper_shoulder", "lower_shoulder", "upper_elbow",
+                                        "lower_elbow", "upper_forearm", "lower_forearm", "wrist",
+                                        "hand_link")) + (f"{side}_gripper",)
+    for side in ("left", "right")
+}
+
+
+def arm_segments_in_robot(model: DualArmModel, data: object, q: F) -> F:
+    """(K, 2, 3) link segments in the robot frame for configuration ``q``."""
+    pm = model.pin_model
+    pin.framesForwardKinematics(pm, data, q)
+    segs = []
+    for frames in ARM_LINK_FRAMES.values():
+        pts = [np.asarray(data.oMf[pm.getFrameId(f)].translation) for f in frames]  # type: ignore[attr-defined]
+        segs.extend((pts[i], pts[i + 1]) for i in range(len(pts) - 1))
+    return np.array(segs)
+
+
+def box_pose_from_grippers(left_m: F, right_m: F, size_m: tuple[float, float, float]) -> tuple[F, F]:
+    """Box centre and rotation (columns: lateral, depth, up) held by its top side edges."""
+    lat = left_m - right_m
+    lat[2] = 0.0
+    n = float(np.linalg.norm(lat))
+    lat = lat / n if n > 1e-9 else np.array([0.0, 1.0, 0.0])
+    up = np.array([0.0, 0.0, 1.0])
+    depth = np.cross(lat, up)
+    centre = 0.5 * (left_m + right_m) - up * (size_m[2] / 2.0)
+    return centre, np.column_stack([lat, depth, up])
+
+
+class BaseMotion:
+    """The mobile base: drives straight to a goal with a trapezoidal speed profile."""
+
+    def __init__(self, speed_m_s: float, accel_m_s2: float) -> None:
+        self.pose = np.zeros(3)  # x, y, yaw in the world
+        self.speed = speed_m_s
+        self.accel = accel_m_s2
+        self.v = 0.0
+        self.goal_id = 0
+        self.reached_id = 0
+        self._start: F | None = None
+        self._dist = 0.0
+        self._travelled = 0.0
+        self._dir = np.zeros(2)
+
+    def command(self, cmd: BaseCommand) -> None:
+        if cmd.mode == "stop":
+            self.v = 0.0
+            self._start = None
+            return
+        if cmd.goal_id == self.goal_id:
+            return  # repeated command for the goal in progress
+        self.goal_id = cmd.goal_id
+        d = np.asarray(cmd.displacement_m, dtype=np.float64)
+        c, s = np.cos(self.pose[2]), np.sin(self.pose[2])
+        world_d = np.array([c * d[0] - s * d[1], s * d[0] + c * d[1]])
+        self._dist = float(np.linalg.norm(world_d))
+        self._dir = world_d / self._dist if self._dist > 1e-9 else np.zeros(2)
+        self._start = self.pose[:2].copy()
+        self._travelled = 0.0
+        if self._dist <= 1e-9:
+            self.reached_id = self.goal_id
+            self._start = None
+
+    def step(self, dt: float) -> None:
+        if self._start is None:
+            self.v = 0.0
+            return
+        remaining = self._dist - self._travelled
+        v_stop = np.sqrt(max(2.0 * self.accel * remaining, 0.0))
+        self.v = min(self.v + self.accel * dt, self.speed, v_stop)
+        step = min(self.v * dt, remaining)
+        self._travelled += step
+        self.pose[:2] = self._start + self._dir * self._travelled
+        if self._dist - self._travelled <= 1e-4:
+            self.v = 0.0
+            self.reached_id = self.goal_id
+            self._start = None
+
+    @property
+    def moving(self) -> bool:
+        return self._start is not None
+
+    def state_msg(self, seq: int, now_ns: int) -> BaseState:
+        return BaseState(seq=seq, stamp_ns=now_ns, pose_in_world=self.pose.copy(),
+                         moving=self.moving, goal_reached_id=self.reached_id)
+
+
+@dataclass(frozen=True)
+class Judgement:
+    success: bool
+    reason: str
+    error_left_m: float
+    error_right_m: float
+    detail: str
+
+
+def judge_delivery(
+    grippers_in_robot: tuple[F, F],
+    true_hands_in_robot: tuple[F, F],
+    true_mode: Literal["up", "down"],
+    planner_mode: str,
+    l_h_m: float,
+    l_v_m: float,
+    offset_m: float,
+    tolerance_m: float,
+) -> Judgement:
+    """Success when the box is where the *true* hands ask for it, in the right mode."""
+    want = compute_handover_location(true_hands_in_robot[0], true_hands_in_robot[1], true_mode,
+                                     l_h_m, l_v_m, offset_m)
+    el = float(np.linalg.norm(grippers_in_robot[0] - want.left_gripper_in_robot_m))
+    er = float(np.linalg.norm(grippers_in_robot[1] - want.right_gripper_in_robot_m))
+    detail = f"gripper errors {el * 100:.1f} / {er * 100:.1f} cm, mode {planner_mode} (true {true_mode})"
+    if planner_mode != true_mode:
+        return Judgement(False, "wrong_mode", el, er, detail)
+    if max(el, er) > tolerance_m:
+        return Judgement(False, "wrong_location", el, er, detail)
+    return Judgement(True, "delivered", el, er, detail)
+
+
+class World:
+    """One repetition of one experiment: everything the sensors can see, and the truth."""
+
+    def __init__(self, scenario: Scenario, experiment: int, seed: int) -> None:
+        self.sc = scenario
+        self.experiment = experiment
+        self.seed = seed
+        root = np.random.SeedSequence(seed)
+        streams = root.spawn(4 + len(scenario.sensors))
+        self.rng_receiver = np.random.default_rng(streams[0])
+        self.rng_timing = np.random.default_rng(streams[1])
+        self.rng_calibration = np.random.default_rng(streams[2])
+        self.rng_layout = np.random.default_rng(streams[3])
+        self.sensor_rngs = [np.random.default_rng(s) for s in streams[4:]]
+        r = scenario.robot
+        start = float(self.rng_layout.uniform(r.start_distance_m.lo, r.start_distance_m.hi))
+        self.receiver = ReceiverModel(draw_receiver(scenario, experiment, start, self.rng_receiver),
+                                      self.rng_receiver)
+        self.base = BaseMotion(r.base_speed_m_s, r.base_accel_m_s2)
+        self.base_height_m = r.base_height_m
+        self.box_held = True
+        self.box_centre_world: F = np.zeros(3)
+        self.box_rot_world: F = np.eye(3)
+        self.arm_segments_world: F = np.zeros((0, 2, 3))
+        feet = self.receiver.feet.copy()
+        feet[2] = 0.0
+        parts = scenario.receiver.ladder
+        # receiver feet frame: x towards the robot (−x world), y left (−y world), z up
+        R_feet = np.array([[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]])
+        self.ladder = Boxes(
+            np.array([feet + R_feet @ np.array(p.center_m) for p in parts]).reshape(-1, 3),
+            np.array([R_feet for _ in parts]).reshape(-1, 3, 3),
+            np.array([p.half_extent_m for p in parts], dtype=np.float64).reshape(-1, 3),
+        )
+        rr = scenario.receiver
+        self.body_radii = {k: float(getattr(rr, k)) for k in (
+            "torso_radius_m", "upper_arm_radius_m", "forearm_radius_m", "thigh_radius_m",
+            "shank_radius_m", "head_radius_m")}
+
+    # -- frames ------------------------------------------------------------------------------
+    def world_T_robot(self) -> tuple[F, F]:
+        x, y, yaw = self.base.pose
+        c, s = np.cos(yaw), np.sin(yaw)
+        R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        return R, np.array([x, y, self.base_height_m])
+
+    def to_robot(self, p_world: F) -> F:
+        R, t = self.world_T_robot()
+        return (p_world - t) @ R  # type: ignore[no-any-return]
+
+    def to_world(self, p_robot: F) -> F:
+        R, t = self.world_T_robot()
+        return p_robot @ R.T + t  # type: ignore[no-any-return]
+
+    # -- robot-side geometry -------------------------------------------------------------------
+    def set_arms(self, segments_in_robot: F, grippers_in_robot: tuple[F, F] | None) -> None:
+        """Arm link segments (K, 2, 3) and, while the box is held, the gripper points."""
+        self.arm_segments_world = self.to_world(segments_in_robot.reshape(-1, 3)).reshape(-1, 2, 3)
+        if self.box_held and grippers_in_robot is not None:
+            c, R = box_pose_from_grippers(grippers_in_robot[0], grippers_in_robot[1],
+                                          self.sc.box.size_m)
+            Rw, _ = self.world_T_robot()
+            self.box_centre_world = self.to_world(c)
+            self.box_rot_world = Rw @ R
+
+    def release_box(self) -> None:
+        self.box_held = False
+
+    def occluders(self) -> tuple[Capsules, Boxes]:
+        r = self.sc.robot
+        segs = self.arm_segments_world
+        n = segs.shape[0]
+        radii = np.full(n, r.link_radius_m)
+        if n:
+            per_arm = n // 2
+            radii[per_arm - 1] = r.gripper_radius_m
+            radii[-1] = r.gripper_radius_m
+        caps = Capsules(segs[:, 0, :], segs[:, 1, :], radii)
+        size = np.array(self.sc.box.size_m) / 2.0
+        box = Boxes(self.box_centre_world[None, :], self.box_rot_world[None, :, :], size[None, :])
+        boxes = Boxes(np.vstack([box.center, self.ladder.center]),
+                      np.concatenate([box.rotation, self.ladder.rotation]),
+                      np.vstack([box.half_extent, self.ladder.half_extent]))
+        return caps, boxes
+
+    # -- truth -------------------------------------------------------------------------------
+    def true_hands_in_robot(self, t_s: float) -> tuple[F, F]:
+        left, right = self.receiver.true_hands(t_s)
+        return self.to_robot(left), self.to_robot(right)
