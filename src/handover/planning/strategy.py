@@ -59,6 +59,9 @@ class PlannerParams(BaseModel):
     offset_m: float = Field(default=0.10, description="eq. 15 offset along k × d_xy")
     deliver_tolerance_m: float = Field(default=0.02, gt=0.0)
     resume_after_s: float = Field(default=0.1, ge=0.0)
+    #: Tracking counts as lost only after this long untrackable: one frame whose weight dips
+    #: under the threshold (1 % of clean frames per hand, by the choice of α) is not a loss.
+    lose_after_s: float = Field(default=0.1, ge=0.0)
     #: ISO 10218-1 reduced speed for collaborative operation.
     max_speed_m_s: float = Field(default=0.25, gt=0.0)
     max_rotation_rad_s: float = Field(default=0.6, gt=0.0)
@@ -72,8 +75,20 @@ class PlannerParams(BaseModel):
     release_s: float = Field(default=0.5, ge=0.0)
     #: Approach: drive until the hands' centre is this far in front of the base.
     approach_enabled: bool = True
-    hands_distance_m: float = Field(default=0.72, gt=0.0)
+    hands_distance_m: float = Field(default=0.78, gt=0.0)
     max_approach_m: float = Field(default=3.0, gt=0.0)
+    #: The approach starts once the hands' centre stays within steady_m for steady_s.
+    steady_m: float = Field(default=0.03, gt=0.0)
+    steady_s: float = Field(default=0.5, ge=0.0)
+    #: The box comes in from the robot's side: first to a point clearance_m short of the
+    #: location along k × d_xy (at the location's height), then in. Without it a palms-up box
+    #: would sweep up through the receiver's hands.
+    clearance_m: float = Field(default=0.15, ge=0.0)
+    waypoint_tolerance_m: float = Field(default=0.03, gt=0.0)
+    #: Where the grippers can go with the box (robot frame): locations are clamped into it and
+    #: a location outside it is reported. From Baxter's reach with the carry grasp.
+    reach_min_m: tuple[float, float, float] = (0.45, -0.6, 0.0)
+    reach_max_m: tuple[float, float, float] = (0.80, 0.6, 0.62)
 
 
 @dataclass
@@ -117,11 +132,14 @@ class HandoverPlanner:
         self.location: HandoverLocation | None = None
         self.desired: dict[Side, GripperPose] = {}
         self.trackable_since_ns: int | None = None
+        self.untrackable_since_ns: int | None = None
         self.grippers_closed = True
         self._seq = 0
         self._event_seq = 0
         self._base_goal_id = 0
         self._base_goal: tuple[float, float] | None = None
+        self._steady: tuple[int, F] | None = None
+        self._stage: Literal["waypoint", "final"] = "waypoint"
         self._closed_since_ns: int | None = None
         self._last_ns: int | None = None
         self._mode: Literal["up", "down", "unknown"] = "unknown"
@@ -189,6 +207,7 @@ class HandoverPlanner:
         rot = Rz @ wxyz_to_matrix(carry.orientation_in_robot_wxyz)
         pos = (self.location.left_gripper_in_robot_m if self.leader == "left"
                else self.location.right_gripper_in_robot_m)
+        pos = np.clip(pos, self.p.reach_min_m, self.p.reach_max_m)
         return GripperPose(pos, matrix_to_wxyz(rot))
 
     def _both(self, leader_pose: GripperPose) -> dict[Side, GripperPose]:
@@ -221,12 +240,18 @@ class HandoverPlanner:
     ) -> PlannerOutput:
         ev: list[PlannerEvent] = []
         base_cmd: BaseCommand | None = None
-        trackable, why = self._trackable(now_ns, hands, hands_recv_ns)
-        if trackable:
+        raw_ok, why = self._trackable(now_ns, hands, hands_recv_ns)
+        if raw_ok:
+            self.untrackable_since_ns = None
             if self.trackable_since_ns is None:
                 self.trackable_since_ns = now_ns
         else:
             self.trackable_since_ns = None
+            if self.untrackable_since_ns is None:
+                self.untrackable_since_ns = now_ns
+        lost = (not raw_ok and self.untrackable_since_ns is not None
+                and now_ns - self.untrackable_since_ns >= self.p.lose_after_s * 1e9)
+        trackable = raw_ok
         if trackable and hands is not None:
             self._update_location(now_ns, hands)
 
@@ -253,7 +278,7 @@ class HandoverPlanner:
         elif st in ("track", "return_to_base"):
             resume = (self.trackable_since_ns is not None
                       and now_ns - self.trackable_since_ns >= self.p.resume_after_s * 1e9)
-            if st == "track" and not trackable:
+            if st == "track" and lost:
                 self._go(now_ns, "return_to_base", why, ev)
             elif st == "return_to_base" and resume:
                 self._go(now_ns, "track", "both hands trackable again", ev)
@@ -276,8 +301,16 @@ class HandoverPlanner:
                   base: BaseState | None, ev: list[PlannerEvent]) -> BaseCommand | None:
         if self._base_goal is None:
             if not trackable or self.location is None:
+                self._steady = None
                 return None  # wait until the receiver is seen
-            dx = float(self.location.hands_centre_in_robot_m[0]) - self.p.hands_distance_m
+            # ...and holds the hands still (a goal taken from moving hands would be wrong)
+            c = self.location.hands_centre_in_robot_m
+            if self._steady is None or float(np.linalg.norm(c - self._steady[1])) > self.p.steady_m:
+                self._steady = (now_ns, c.copy())
+                return None
+            if now_ns - self._steady[0] < self.p.steady_s * 1e9:
+                return None
+            dx = float(c[0]) - self.p.hands_distance_m
             dy = 0.0
             if abs(dx) > self.p.max_approach_m:
                 self._go(now_ns, "aborted", f"receiver {dx:.2f} m away: beyond max_approach_m", ev)
@@ -303,8 +336,17 @@ class HandoverPlanner:
                              gripper_left_closed=self.grippers_closed,
                              gripper_right_closed=self.grippers_closed)
         st = self.state
+        final: GripperPose | None = None
         if st == "track" and self.location is not None:
-            goal = self._desired_leader_pose()
+            final = self._desired_leader_pose()
+            goal = final
+            if self._stage == "waypoint":
+                toward_robot = np.cross(np.array([0.0, 0.0, 1.0]), self.location.d_xy)
+                goal = GripperPose(final.position_in_robot_m + toward_robot * self.p.clearance_m,
+                                   final.orientation_in_robot_wxyz)
+                if self.cmd[self.leader].distance_to_m(goal) < self.p.waypoint_tolerance_m:
+                    self._stage = "final"
+                    goal = final
         elif st in ("deliver", "release", "done", "aborted"):
             goal = self.cmd[self.leader]  # hold where we are
         else:
@@ -312,8 +354,10 @@ class HandoverPlanner:
         # Rate-limit the leader from its own last command, then derive the follower: a leader
         # switch continues from poses that were already consistent, so nothing jumps.
         self.cmd = self._both(self._rate_limit(now_ns, self.cmd[self.leader], goal))
-        if st == "track" and self.location is not None:
-            desired = self._both(goal)
+        if st != "track":
+            self._stage = "waypoint"  # coming back after a loss: approach from the front again
+        if final is not None:
+            desired = self._both(final)
             self.desired = desired
             if arm is not None:
                 err = max(_pose(arm.left.pose).distance_to_m(desired["left"]),

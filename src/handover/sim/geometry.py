@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
+    "points_inside",
     "Boxes",
     "Capsules",
     "RayHits",
@@ -133,3 +134,20 @@ def cast_rays(origin: F, targets: F, caps: Capsules, boxes: Boxes,
     hb = segment_box_hits(origin, targets, boxes, end_margin_m)
     first = np.minimum(hc, hb)
     return RayHits(np.isfinite(first), first)
+
+
+def points_inside(points: F, caps: Capsules, boxes: Boxes) -> NDArray[np.bool_]:
+    """Which points lie inside any capsule or box (occupied space)."""
+    inside = np.zeros(points.shape[0], dtype=bool)
+    if len(boxes):
+        local = np.einsum("bji,pbj->pbi", boxes.rotation, points[:, None, :] - boxes.center[None])
+        inside |= np.all(np.abs(local) <= boxes.half_extent[None], axis=2).any(axis=1)
+    if len(caps):
+        d = caps.b - caps.a
+        L2 = np.maximum(np.einsum("cj,cj->c", d, d), 1e-12)
+        rel = points[:, None, :] - caps.a[None]
+        t = np.clip(np.einsum("pcj,cj->pc", rel, d) / L2, 0.0, 1.0)
+        closest = caps.a[None] + t[:, :, None] * d[None]
+        dist2 = np.einsum("pcj,pcj->pc", points[:, None, :] - closest, points[:, None, :] - closest)
+        inside |= (dist2 < caps.r[None] ** 2).any(axis=1)
+    return inside

@@ -72,6 +72,8 @@ class Trace:
     desired_left: list[F] = field(default_factory=list)
     current_left: list[F] = field(default_factory=list)
     states: list[tuple[float, str]] = field(default_factory=list)
+    #: (time, sensor id, visible fraction of the left and right HAND joints, body tracked)
+    visibility: list[tuple[float, str, float, float, bool]] = field(default_factory=list)
 
 
 @dataclass
@@ -130,9 +132,11 @@ def _carry_q(sc: Scenario, model: DualArmModel) -> F:
         lo, hi = model.lower_position_limit_rad, model.upper_position_limit_rad
         mirror = np.array([-1.0, 1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
         rng = np.random.default_rng(0)
+        # seeds around Baxter's natural carrying posture (shoulder raised, elbow bent)
+        natural = np.array([0.0, -0.6, 0.0, 1.8, 0.0, 0.6, 0.0])
         best: tuple[float, F] | None = None
-        for _ in range(40):
-            half = rng.uniform(lo[:7] * 0.8, hi[:7] * 0.8)
+        for k in range(24):
+            half = natural + (rng.normal(0.0, 0.4, 7) if k else 0.0)
             qs, ok, _err = solve_dual_arm_ik(model, left, right, np.concatenate([half, half * mirror]),
                                              max_iterations=300)
             if ok:
@@ -241,6 +245,10 @@ def run_handover(sc: Scenario, experiment: int, seed: int, settings: SimSettings
                 pose = model_s.pose_in_world(world.base.pose, world.base_height_m)
                 host_ns = int(round((tc + clock_offset[i]) * 1e9))
                 frame = model_s.capture(tc, host_ns, pose, joints, orient, body, caps_env, boxes)
+                if tr is not None:
+                    vis = model_s.last_visibility
+                    tr.visibility.append((tc, s.sensor_id, float(vis[8]), float(vis[15]),
+                                          frame.body is not None))
                 arrive = tc + s.latency_s + float(trng.uniform(0.0, s.latency_jitter_s))
                 in_flight.append((arrive, i, frame))
         if in_flight:

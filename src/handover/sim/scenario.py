@@ -92,9 +92,9 @@ class RobotSpec(_Spec):
     start_distance_m: Range
     base_speed_m_s: Pos
     base_accel_m_s2: Pos
-    #: Arm link capsule radii (m) for occlusion, by link: upper shoulder, elbow, forearm, wrist.
-    link_radius_m: Pos
-    gripper_radius_m: Pos
+    #: Capsule radius (m) of each arm link for occlusion, shoulder to gripper: the segments
+    #: between the frames listed in ``handover.sim.world.ARM_LINK_FRAMES`` (8 per arm).
+    link_radii_m: tuple[Pos, Pos, Pos, Pos, Pos, Pos, Pos, Pos]
 
 
 class LadderPart(_Spec):

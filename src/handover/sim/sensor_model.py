@@ -1,7 +1,8 @@
 """A body-tracking depth sensor (Azure Kinect + K4ABT) observing the simulated world.
 
 Geometry decides everything: a joint is seen when it is inside the field of view and range and
-the rays from the sensor to it (several sample points on a sphere for hands) miss the box, the
+the rays from the sensor to it (for hands: the centre and points around the rim of the hand's
+silhouette, a disk facing the sensor) miss the box, the
 arm links, the ladder and the receiver's own limbs. How the tracker then behaves follows what the
 real one does (SPEC §3):
 
@@ -28,7 +29,7 @@ from scipy.spatial.transform import Rotation
 
 from handover.k4abt import NUM_JOINTS, Confidence, Joint
 from handover.msgs import Body, BodyFrame
-from handover.sim.geometry import Boxes, Capsules, cast_rays
+from handover.sim.geometry import Boxes, Capsules, cast_rays, points_inside
 from handover.sim.scenario import SensorSpec
 
 __all__ = [
@@ -39,7 +40,6 @@ __all__ = [
     "SensorPose",
     "body_capsules",
     "camera_rotation_in_base",
-    "fibonacci_sphere",
 ]
 
 F = NDArray[np.float64]
@@ -79,16 +79,6 @@ for _j in (Joint.NOSE, Joint.EYE_LEFT, Joint.EYE_RIGHT, Joint.EAR_LEFT, Joint.EA
 for _side, _fore in (("LEFT", 4), ("RIGHT", 5)):
     for _name in ("HAND", "HANDTIP", "THUMB"):
         _OWN.setdefault(int(Joint[f"{_name}_{_side}"]), set()).add(_fore)
-
-
-def fibonacci_sphere(n: int) -> F:
-    """``n`` roughly uniform unit vectors (deterministic)."""
-    if n == 1:
-        return np.zeros((1, 3))
-    i = np.arange(n) + 0.5
-    phi = np.arccos(1 - 2 * i / n)
-    theta = np.pi * (1 + 5**0.5) * i
-    return np.column_stack([np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)])
 
 
 def camera_rotation_in_base(pitch_deg: float, yaw_deg: float) -> F:
@@ -135,26 +125,20 @@ class SensorModel:
         self._below_since: float | None = None
         self._above_since: float | None = None
         self.t_last: float | None = None
+        self.last_visibility: F = np.zeros(NUM_JOINTS)
         self.seq = 0
         self.clock_offset_ns = 0
         self.hand_radius_m = hand_radius_m
-        self.sphere = fibonacci_sphere(spec.tracker.hand_samples)
         half_h = np.tan(np.radians(spec.fov_horizontal_deg / 2))
         half_v = np.tan(np.radians(spec.fov_vertical_deg / 2))
         self._tan_fov = (half_h, half_v)
-        # ray list: one per joint, plus hand_samples-1 extra per hand-like joint
-        owners = list(range(NUM_JOINTS))
-        offsets = [np.zeros(3)] * NUM_JOINTS
-        for j in HAND_LIKE:
-            for v in self.sphere[1:] if len(self.sphere) > 1 else []:
-                owners.append(int(j))
-                offsets.append(v * hand_radius_m)
-        if len(self.sphere) > 1:
-            # the centre ray of hand-like joints also counts; replace its offset by sample 0
-            for j in HAND_LIKE:
-                offsets[int(j)] = self.sphere[0] * hand_radius_m
+        # ray list: one per joint, plus (hand_samples - 1) rim points per hand-like joint
+        n_rim = spec.tracker.hand_samples - 1
+        ang = 2 * np.pi * np.arange(n_rim) / max(n_rim, 1)
+        self._rim = np.column_stack([np.cos(ang), np.sin(ang)])  # (n_rim, 2) on the disk
+        self._hand_like = np.array([int(j) for j in HAND_LIKE])
+        owners = list(range(NUM_JOINTS)) + [int(j) for j in HAND_LIKE for _ in range(n_rim)]
         self._owners = np.array(owners)
-        self._offsets = np.array(offsets)
         self._counts = np.bincount(self._owners, minlength=NUM_JOINTS).astype(np.float64)
         self._ignore_body = np.zeros((len(owners), len(BODY_CAPSULES)), dtype=bool)
         for r, j in enumerate(owners):
@@ -168,10 +152,26 @@ class SensorModel:
                           np.array([x, y, base_height_m]) + Rz @ self.base_p_cam)
 
     # -- visibility ---------------------------------------------------------------------------
+    def _targets(self, pose: SensorPose, joints_world: F) -> F:
+        """Joint centres, then rim points of each hand-like joint's silhouette disk."""
+        if len(self._rim) == 0:
+            return joints_world
+        c = joints_world[self._hand_like]
+        u = c - pose.position_m
+        u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-9)
+        e1 = np.cross(u, np.array([0.0, 0.0, 1.0]))
+        n1 = np.linalg.norm(e1, axis=1, keepdims=True)
+        e1 = np.where(n1 > 1e-6, e1 / np.maximum(n1, 1e-9), np.array([1.0, 0.0, 0.0]))
+        e2 = np.cross(u, e1)
+        r = self.hand_radius_m
+        rim = (c[:, None, :] + r * (self._rim[None, :, 0:1] * e1[:, None, :]
+                                    + self._rim[None, :, 1:2] * e2[:, None, :])).reshape(-1, 3)
+        return np.vstack([joints_world, rim])
+
     def visibility(self, pose: SensorPose, joints_world: F, body: Capsules, occ_caps: Capsules,
                    occ_boxes: Boxes) -> tuple[F, F, F]:
         """Visible fraction per joint, distance per joint, occluder gap per joint (m)."""
-        targets = joints_world[self._owners] + self._offsets
+        targets = self._targets(pose, joints_world)
         cam = pose.to_camera(targets)
         z = cam[:, 2]
         th, tv = self._tan_fov
@@ -185,8 +185,13 @@ class SensorModel:
                               ignore=self._ignore_body, end_margin_m=margin)
         blocked = hits_env.blocked | hits_body.blocked
         first = np.minimum(hits_env.first_hit_m, hits_body.first_hit_m)
-        seen = (in_view & ~blocked).astype(np.float64)
-        frac = np.bincount(self._owners, weights=seen, minlength=NUM_JOINTS) / self._counts
+        # A hand resting on the box (or against a gripper) has no surface inside it: sample
+        # points in occupied space do not count, rather than counting as hidden.
+        counted = np.ones(len(self._owners))
+        counted[NUM_JOINTS:] = ~points_inside(targets[NUM_JOINTS:], occ_caps, occ_boxes)
+        seen = (in_view & ~blocked).astype(np.float64) * counted
+        n = np.bincount(self._owners, weights=counted, minlength=NUM_JOINTS)
+        frac = np.bincount(self._owners, weights=seen, minlength=NUM_JOINTS) / np.maximum(n, 1.0)
         gap_ray = np.where(np.isfinite(first), np.maximum(dist - first, 0.0), 0.0)
         gap = np.zeros(NUM_JOINTS)
         np.maximum.at(gap, self._owners, gap_ray)
@@ -199,6 +204,7 @@ class SensorModel:
         dt = (t_s - self.t_last) if self.t_last is not None else 1.0 / sp.rate_hz
         self.t_last = t_s
         frac, dist, gap = self.visibility(pose, joints_world, body, occ_caps, occ_boxes)
+        self.last_visibility = frac
         torso_frac = float(np.mean(frac[list(TORSO_JOINTS)] >= 0.5))
         self._update_tracking(t_s, torso_frac)
         self.seq += 1

@@ -224,14 +224,9 @@ class World:
         self.box_held = False
 
     def occluders(self) -> tuple[Capsules, Boxes]:
-        r = self.sc.robot
         segs = self.arm_segments_world
-        n = segs.shape[0]
-        radii = np.full(n, r.link_radius_m)
-        if n:
-            per_arm = n // 2
-            radii[per_arm - 1] = r.gripper_radius_m
-            radii[-1] = r.gripper_radius_m
+        per_arm = np.array(self.sc.robot.link_radii_m)
+        radii = np.tile(per_arm, segs.shape[0] // len(per_arm)) if segs.shape[0] else np.zeros(0)
         caps = Capsules(segs[:, 0, :], segs[:, 1, :], radii)
         size = np.array(self.sc.box.size_m) / 2.0
         box = Boxes(self.box_centre_world[None, :], self.box_rot_world[None, :, :], size[None, :])
