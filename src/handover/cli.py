@@ -196,6 +196,19 @@ def cmd_echo(args: argparse.Namespace) -> int:
     return 0 if (not args.count or seen >= args.count) else 1
 
 
+def cmd_config(args: argparse.Namespace) -> int:
+    import handover.services  # noqa: F401  (registers the services)
+    from handover.config import ConfigError, effective_settings_toml, load_settings
+
+    try:
+        settings, _ = load_settings(args.settings, args.set or ())
+    except ConfigError as exc:
+        print(f"handover config: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    print(effective_settings_toml(settings), end="")
+    return 0
+
+
 def cmd_keys(args: argparse.Namespace) -> int:
     from handover.keys import KEYS
 
@@ -282,6 +295,11 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--timeout", type=float, default=0.0, help="exit after this many seconds")
 
     add("keys", cmd_keys, "list every key, its message and its rate", zenoh=False)
+
+    sp = add("config", cmd_config, "print the full effective settings of a service (TOML)",
+             zenoh=False)
+    sp.add_argument("settings", help="settings TOML file or built-in instance name")
+    sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a setting")
 
     sp = add("estop", cmd_estop, "engage (default) or release the arm e-stop")
     sp.add_argument("--release", action="store_true")

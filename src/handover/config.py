@@ -21,6 +21,8 @@ __all__ = [
     "ConfigError",
     "ServiceSettings",
     "apply_overrides",
+    "dump_toml",
+    "effective_settings_toml",
     "format_validation_error",
     "load_settings",
     "parse_override",
@@ -144,3 +146,39 @@ def load_settings(
         return cls.model_validate(data), runner
     except ValidationError as exc:
         raise ConfigError(format_validation_error(exc, label)) from None
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} as TOML")
+
+
+def dump_toml(data: Mapping[str, Any], _prefix: str = "") -> str:
+    """A small TOML writer for settings (scalars, lists, nested tables; None is omitted)."""
+    lines: list[str] = []
+    tables: list[tuple[str, Mapping[str, Any]]] = []
+    for k, v in data.items():
+        if v is None:
+            continue
+        if isinstance(v, Mapping):
+            tables.append((k, v))
+        else:
+            lines.append(f"{k} = {_toml_value(v)}")
+    out = "\n".join(lines)
+    for k, v in tables:
+        name = f"{_prefix}{k}"
+        body = dump_toml(v, name + ".")
+        out += ("\n\n" if out else "") + f"[{name}]" + ("\n" + body if body and not body.startswith("[") else "\n" + body if body else "")
+    return out
+
+
+def effective_settings_toml(settings: ServiceSettings) -> str:
+    """The full effective settings as TOML (what ``handover config NAME`` prints)."""
+    return dump_toml(settings.model_dump(mode="json")) + "\n"

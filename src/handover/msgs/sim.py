@@ -24,12 +24,15 @@ class WorldSnapshot(Message):
     joint_orientations_in_world_wxyz: array_field("float64", NUM_JOINTS, 4, unit_rows=True)  # type: ignore[valid-type]
     #: Robot base pose in the world: x, y (m), yaw (rad).
     base_pose_in_world: array_field("float64", 3, bound=1000.0)  # type: ignore[valid-type]
-    #: Box pose (centre, world frame) and whether it is still held by the robot.
-    box_position_in_world_m: array_field("float64", 3, bound=100.0)  # type: ignore[valid-type]
-    box_orientation_in_world_wxyz: array_field("float64", 4, unit_rows=True)  # type: ignore[valid-type]
+    #: Oriented boxes in the world frame: the carried box first, then static scenery (ladder).
+    boxes_center_m: array_field("float64", None, 3, bound=100.0)  # type: ignore[valid-type]
+    boxes_wxyz: array_field("float64", None, 4, unit_rows=True)  # type: ignore[valid-type]
+    boxes_half_extent_m: array_field("float64", None, 3, lo=0.0, hi=10.0)  # type: ignore[valid-type]
     #: Arm link capsules: segment end points (K, 2, 3) in the world frame and radii (K,).
     arm_segments_in_world_m: array_field("float64", None, 2, 3, bound=100.0)  # type: ignore[valid-type]
     arm_radii_m: array_field("float64", None, lo=0.0, hi=1.0)  # type: ignore[valid-type]
+    #: The robot still holds the box.
+    box_held: bool = True
 
 
 class SimTruth(Message):

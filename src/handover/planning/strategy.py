@@ -58,6 +58,9 @@ class PlannerParams(BaseModel):
     l_v_m: float = Field(default=0.25, gt=0.0, description="box height")
     offset_m: float = Field(default=0.10, description="eq. 15 offset along k × d_xy")
     deliver_tolerance_m: float = Field(default=0.02, gt=0.0)
+    #: ...and only onto hands that are (nearly) still: never release a box into moving hands.
+    #: 5 cm/s is postural sway and tremor; a deliberate reach is 10× faster.
+    deliver_max_hand_speed_m_s: float = Field(default=0.05, gt=0.0)
     resume_after_s: float = Field(default=0.1, ge=0.0)
     #: Tracking counts as lost only after this long untrackable: one frame whose weight dips
     #: under the threshold (1 % of clean frames per hand, by the choice of α) is not a loss.
@@ -75,7 +78,7 @@ class PlannerParams(BaseModel):
     release_s: float = Field(default=0.5, ge=0.0)
     #: Approach: drive until the hands' centre is this far in front of the base.
     approach_enabled: bool = True
-    hands_distance_m: float = Field(default=0.78, gt=0.0)
+    hands_distance_m: float = Field(default=0.70, gt=0.0)
     max_approach_m: float = Field(default=3.0, gt=0.0)
     #: The approach starts once the hands' centre stays within steady_m for steady_s.
     steady_m: float = Field(default=0.03, gt=0.0)
@@ -85,10 +88,15 @@ class PlannerParams(BaseModel):
     #: would sweep up through the receiver's hands.
     clearance_m: float = Field(default=0.15, ge=0.0)
     waypoint_tolerance_m: float = Field(default=0.03, gt=0.0)
+    #: Algorithm 1's "return to base position" while tracking is lost: ``retreat`` backs off to
+    #: the approach waypoint of the last location (the box clears the space around the hands
+    #: and the sensors' sight lines without being swept back down through them); ``carry``
+    #: goes all the way back to the carry pose.
+    return_to: Literal["retreat", "carry"] = "retreat"
     #: Where the grippers can go with the box (robot frame): locations are clamped into it and
     #: a location outside it is reported. From Baxter's reach with the carry grasp.
-    reach_min_m: tuple[float, float, float] = (0.45, -0.6, 0.0)
-    reach_max_m: tuple[float, float, float] = (0.80, 0.6, 0.62)
+    reach_min_m: tuple[float, float, float] = (0.45, -0.6, 0.1)
+    reach_max_m: tuple[float, float, float] = (0.72, 0.6, 0.6)
 
 
 @dataclass
@@ -144,6 +152,7 @@ class HandoverPlanner:
         self._last_ns: int | None = None
         self._mode: Literal["up", "down", "unknown"] = "unknown"
         self.delivery_error_m = float("inf")
+        self.hands_speed_m_s = 0.0
         self.reason = ""
 
     # -- transitions -------------------------------------------------------------------------
@@ -183,10 +192,17 @@ class HandoverPlanner:
         self._mode = mode
         dt = 0.0 if self._last_ns is None else (now_ns - self._last_ns) / 1e9
         a = 1.0 if self.p.smoothing_s <= 0 or not self.smoothed else min(dt / self.p.smoothing_s, 1.0)
+        prev_centre = (0.5 * (self.smoothed["left"] + self.smoothed["right"])
+                       if "left" in self.smoothed and "right" in self.smoothed else None)
         for side, est in (("left", hands.left), ("right", hands.right)):
             p = np.asarray(est.position_in_robot_m, dtype=np.float64)
             prev = self.smoothed.get(side)
             self.smoothed[side] = p if prev is None else prev + a * (p - prev)
+        if prev_centre is not None and dt > 0:
+            v = float(np.linalg.norm(0.5 * (self.smoothed["left"] + self.smoothed["right"])
+                                     - prev_centre)) / dt
+            # the smoothed centre's speed, low-passed like the positions
+            self.hands_speed_m_s += min(dt / max(self.p.smoothing_s, 1e-3), 1.0) * (v - self.hands_speed_m_s)
         self.location = compute_handover_location(self.smoothed["left"], self.smoothed["right"],
                                                   mode, self.p.l_h_m, self.p.l_v_m, self.p.offset_m)
         self.leader = choose_leader(_best(hands.left.weights), _best(hands.right.weights),
@@ -209,6 +225,15 @@ class HandoverPlanner:
                else self.location.right_gripper_in_robot_m)
         pos = np.clip(pos, self.p.reach_min_m, self.p.reach_max_m)
         return GripperPose(pos, matrix_to_wxyz(rot))
+
+    def _retreat_pose(self) -> GripperPose:
+        """Back off from the last location to where the approach to it began (its waypoint)."""
+        assert self.location is not None
+        final = self._desired_leader_pose()
+        toward_robot = np.cross(np.array([0.0, 0.0, 1.0]), self.location.d_xy)
+        pos = np.clip(final.position_in_robot_m + toward_robot * self.p.clearance_m,
+                      self.p.reach_min_m, self.p.reach_max_m)
+        return GripperPose(pos, final.orientation_in_robot_wxyz)
 
     def _both(self, leader_pose: GripperPose) -> dict[Side, GripperPose]:
         assert self.grasp is not None
@@ -349,6 +374,8 @@ class HandoverPlanner:
                     goal = final
         elif st in ("deliver", "release", "done", "aborted"):
             goal = self.cmd[self.leader]  # hold where we are
+        elif st == "return_to_base" and self.p.return_to == "retreat" and self.location is not None:
+            goal = self._retreat_pose()
         else:
             goal = self.carry_leader[self.leader]
         # Rate-limit the leader from its own last command, then derive the follower: a leader
@@ -363,8 +390,10 @@ class HandoverPlanner:
                 err = max(_pose(arm.left.pose).distance_to_m(desired["left"]),
                           _pose(arm.right.pose).distance_to_m(desired["right"]))
                 self.delivery_error_m = err
-                if err < self.p.deliver_tolerance_m:
-                    self._go(now_ns, "deliver", f"both grippers within {err * 100:.1f} cm", ev)
+                if err < self.p.deliver_tolerance_m and \
+                        self.hands_speed_m_s < self.p.deliver_max_hand_speed_m_s:
+                    self._go(now_ns, "deliver", f"both grippers within {err * 100:.1f} cm, hands "
+                             f"moving {self.hands_speed_m_s * 100:.1f} cm/s", ev)
         return ArmTarget(seq=self._seq, stamp_ns=now_ns, mode="track",
                          left=_msg(self.cmd["left"]), right=_msg(self.cmd["right"]),
                          leader=self.leader, gripper_left_closed=self.grippers_closed,

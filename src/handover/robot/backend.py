@@ -183,12 +183,16 @@ class SimArmBackend:
 
     def command_torque(self, tau_nm: ArrayLike) -> None:
         """Set the torque (saturated at the effort limits); non-finite torque → ValueError."""
-        tau = np.array(_torque_vector(tau_nm))
+        if type(tau_nm) is np.ndarray and tau_nm.shape == (NUM_ARM_JOINTS,) \
+                and tau_nm.dtype == np.float64 and math.isfinite(tau_nm.dot(tau_nm)):
+            tau = tau_nm.copy()  # the 1 kHz path: one dot product checks finiteness
+        else:
+            tau = np.array(_torque_vector(tau_nm))
         lim = self._model.effort_limit_nm
-        if np.any(np.abs(tau) > lim):
+        clipped = np.clip(tau, -lim, lim)
+        if not np.array_equal(clipped, tau):
             self.saturations += 1
-            np.clip(tau, -lim, lim, out=tau)
-        self._tau = tau
+        self._tau = clipped
         if self._step_on_command:
             self.step()
 
@@ -237,9 +241,10 @@ class SimArmBackend:
             ddq = pin.aba(pm, self._data, q, dq, self._tau - damping * dq)
             dq += dt * ddq
             q += dt * dq
-            below = q < lo
-            above = q > hi
-            if below.any() or above.any():
+            # one reduction decides whether any joint left its range (the common case: none)
+            if min((q - lo).min(), (hi - q).min()) < 0.0:
+                below = q < lo
+                above = q > hi
                 self.limit_hits += 1
                 q[below] = lo[below]
                 q[above] = hi[above]
@@ -248,6 +253,14 @@ class SimArmBackend:
             self._time_ns += self._dt_ns
         if not (np.isfinite(q).all() and np.isfinite(dq).all()):
             raise FloatingPointError("simulation diverged (non-finite state)")
+
+    def at_rest(self, tol_rad_s: float = 1e-4) -> bool:
+        """Joint speeds all below ``tol_rad_s``."""
+        return bool(np.abs(self._dq).max() < tol_rad_s)
+
+    def idle(self, n_steps: int) -> None:
+        """Advance time ``n_steps`` while the arms rest in equilibrium (nothing moves)."""
+        self._time_ns += self._dt_ns * n_steps
 
     @property
     def model(self) -> DualArmModel:

@@ -107,6 +107,22 @@ class ArmControlLoop:
         self.backend.command_torque(tau)
         self._last_out = out
 
+    def quiescent(self, tol_m: float = 1e-4, tol_rad: float = 1e-3) -> bool:
+        """Arms at rest on their setpoint with nothing left to rate-limit: the next ticks would
+        reproduce this state, so a simulation may skip them (see :meth:`SimArmBackend.idle`)."""
+        out = self._last_out
+        at_rest = getattr(self.backend, "at_rest", None)
+        if out is None or at_rest is None or not at_rest():
+            return False
+        if max(out.left.position_error_m, out.right.position_error_m) > tol_m or \
+                max(out.left.orientation_error_rad, out.right.orientation_error_rad) > tol_rad:
+            return False
+        goal = self.governor.goal
+        sp = self._setpoint
+        if goal is None or sp is None:
+            return self.governor.status != "ok"
+        return goal.left.distance_to_m(sp.left) < 1e-7 and goal.right.distance_to_m(sp.right) < 1e-7
+
     def _pose_now(self, q: NDArray[np.float64]) -> DualArmTarget:
         import pinocchio as pin
 

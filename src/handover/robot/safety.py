@@ -449,4 +449,13 @@ class SafetyGovernor:
 
     def filter_torque(self, q: ArrayLike, tau_nm: ArrayLike) -> FloatArray:
         """:meth:`guard_joint_limits` then :meth:`clamp_torque` (a new read-only array)."""
-        return self.clamp_torque(self.guard_joint_limits(q, tau_nm))
+        qv = _vec14(q, "q")
+        tau = _vec14(tau_nm, "tau_nm")
+        lim = self._tau_limit
+        # Fast path for the 1 kHz loop: nothing near a limit and nothing saturated.
+        if (min((qv - self._q_guard_lo).min(), (self._q_guard_hi - qv).min()) > 0.0
+                and bool((np.abs(tau) <= lim).all())):
+            out = tau.copy() if tau.flags.writeable else tau
+            out.flags.writeable = False
+            return out
+        return self.clamp_torque(self.guard_joint_limits(qv, tau))

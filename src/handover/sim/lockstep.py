@@ -23,13 +23,10 @@ from scipy.spatial.transform import Rotation
 from handover.msgs import ArmState, BaseState, Calibration, FusedHands, SensorCalibration
 from handover.perception.fusion import FusionEngine, FusionParams
 from handover.planning.strategy import HandoverPlanner, PlannerParams
-from handover.robot.backend import SimArmBackend, SimBox
 from handover.robot.controller import ControllerGains
-from handover.robot.ik import solve_dual_arm_ik
 from handover.robot.loop import ArmControlLoop
-from handover.robot.model import DualArmModel, build_dual_arm_model, build_payload_at_grasp, attach_payload
 from handover.robot.safety import SafetyLimits
-from handover.robot.targets import GripperPose
+from handover.sim.arm_setup import build_sim_backend, free_model
 from handover.sim.scenario import Scenario
 from handover.sim.sensor_model import SensorModel, body_capsules
 from handover.sim.world import World, arm_segments_in_robot, judge_delivery
@@ -38,7 +35,6 @@ __all__ = [
     "HandoverResult",
     "SimSettings",
     "Trace",
-    "build_carry_pose",
     "build_sim_calibration",
     "run_handover",
 ]
@@ -100,56 +96,6 @@ class HandoverResult:
         }
 
 
-def build_carry_pose(sc: Scenario) -> tuple[GripperPose, GripperPose]:
-    """Gripper poses holding the box at the scenario's carry position."""
-    c = np.array(sc.robot.carry_box_center_m, dtype=np.float64)
-    l_h, _, l_v = sc.box.size_m
-    top = c + np.array([0.0, 0.0, l_v / 2.0])
-    down = np.array([[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]])
-    R = Rotation.from_euler("y", -sc.robot.grasp_pitch_deg, degrees=True).as_matrix() @ down
-    half = np.array([0.0, l_h / 2.0, 0.0])
-    return GripperPose.from_rotation(top + half, R), GripperPose.from_rotation(top - half, R)
-
-
-_MODEL: DualArmModel | None = None
-_Q0: dict[tuple[float, ...], F] = {}
-
-
-def _free_model() -> DualArmModel:
-    global _MODEL
-    if _MODEL is None:
-        _MODEL = build_dual_arm_model()
-    return _MODEL
-
-
-def _carry_q(sc: Scenario, model: DualArmModel) -> F:
-    """The carry configuration: IK from several deterministic seeds, keeping the solution
-    farthest from the joint limits (a redundant arm has many; one near a limit cannot move on)."""
-    key = (*sc.robot.carry_box_center_m, *sc.box.size_m, sc.robot.grasp_pitch_deg)
-    q = _Q0.get(key)
-    if q is None:
-        left, right = build_carry_pose(sc)
-        lo, hi = model.lower_position_limit_rad, model.upper_position_limit_rad
-        mirror = np.array([-1.0, 1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
-        rng = np.random.default_rng(0)
-        # seeds around Baxter's natural carrying posture (shoulder raised, elbow bent)
-        natural = np.array([0.0, -0.6, 0.0, 1.8, 0.0, 0.6, 0.0])
-        best: tuple[float, F] | None = None
-        for k in range(24):
-            half = natural + (rng.normal(0.0, 0.4, 7) if k else 0.0)
-            qs, ok, _err = solve_dual_arm_ik(model, left, right, np.concatenate([half, half * mirror]),
-                                             max_iterations=300)
-            if ok:
-                margin = float(np.min(np.minimum(qs - lo, hi - qs)))
-                if best is None or margin > best[0]:
-                    best = (margin, qs)
-        if best is None:
-            raise ValueError(f"scenario {sc.name!r}: the carry pose is out of the arms' reach")
-        q = best[1]
-        _Q0[key] = q
-    return q.copy()
-
-
 def build_sim_calibration(sc: Scenario, rng: np.random.Generator) -> Calibration:
     """The calibration the fusion is given: the true mounts plus a drawn calibration error."""
     from handover.sim.sensor_model import camera_rotation_in_base
@@ -172,19 +118,12 @@ def build_sim_calibration(sc: Scenario, rng: np.random.Generator) -> Calibration
 def run_handover(sc: Scenario, experiment: int, seed: int, settings: SimSettings,
                  trace: bool = False) -> HandoverResult:
     world = World(sc, experiment, seed)
-    exp = sc.experiment(experiment)
-    free = _free_model()
-    q0 = _carry_q(sc, free)
+    sc.experiment(experiment)
     l_h, _, l_v = sc.box.size_m
-    left0, right0 = build_carry_pose(sc)
-    box_centre = 0.5 * (left0.position_in_robot_m + right0.position_in_robot_m) - np.array([0, 0, l_v / 2])
-    payload = build_payload_at_grasp(free, q0, sc.box.mass_kg, box_centre)
-    model = attach_payload(free, payload)
     dt = 1.0 / sc.timing.control_rate_hz
-    backend = SimArmBackend(model, q0, dt_s=dt,
-                            box=SimBox(sc.box.mass_kg, box_centre, width_m=l_h))
-    loop = ArmControlLoop(model, backend, settings.gains, settings.safety, posture_q=q0)
-    seg_data = free.create_data()
+    backend, q0 = build_sim_backend(sc)
+    loop = ArmControlLoop(backend.model, backend, settings.gains, settings.safety, posture_q=q0)
+    seg_data = free_model().create_data()
 
     calibration = build_sim_calibration(sc, world.rng_calibration)
     fusion = FusionEngine(sc.sensor_ids, calibration, settings.fusion)
@@ -212,6 +151,7 @@ def run_handover(sc: Scenario, experiment: int, seed: int, settings: SimSettings
     events: list[tuple[float, str, str, str]] = []
     last_state = planner.state
     k = 0
+    quiet = False
     result: HandoverResult | None = None
     base_seq = 0
     # The carry pose is reached when the approach starts; allow the approach its own budget.
@@ -301,7 +241,15 @@ def run_handover(sc: Scenario, experiment: int, seed: int, settings: SimSettings
                                         detail=f"arm {arm_state.status}")
                 break
         # -- arm control at 1 kHz --------------------------------------------------------
-        loop.tick(now_ns)
+        if k % planner_every == 0:
+            # Arms resting on an unchanged setpoint stay exactly where they are until the next
+            # target: skip integrating the equilibrium (an exact shortcut, not an approximation
+            # of motion).
+            quiet = loop.quiescent()
+        if quiet:
+            backend.idle(1)
+        else:
+            loop.tick(now_ns)
         k += 1
         if handover_start is None and t > approach_budget_s:
             result = HandoverResult(experiment, seed, False, "approach_failed", None, t,
@@ -315,7 +263,6 @@ def run_handover(sc: Scenario, experiment: int, seed: int, settings: SimSettings
     result.events = events
     result.counters = dict(fusion.counters) | {f"safety_{k_}": v for k_, v in loop.governor.counts.items() if v}
     result.trace = tr
-    del exp
     return result
 
 

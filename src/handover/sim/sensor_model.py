@@ -159,10 +159,13 @@ class SensorModel:
         c = joints_world[self._hand_like]
         u = c - pose.position_m
         u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-9)
-        e1 = np.cross(u, np.array([0.0, 0.0, 1.0]))
-        n1 = np.linalg.norm(e1, axis=1, keepdims=True)
+        # e1 = u × z, e2 = u × e1 (written out: np.cross costs more than the arithmetic here)
+        e1 = np.column_stack([u[:, 1], -u[:, 0], np.zeros(len(u))])
+        n1 = np.sqrt(e1[:, 0] ** 2 + e1[:, 1] ** 2)[:, None]
         e1 = np.where(n1 > 1e-6, e1 / np.maximum(n1, 1e-9), np.array([1.0, 0.0, 0.0]))
-        e2 = np.cross(u, e1)
+        e2 = np.column_stack([u[:, 1] * e1[:, 2] - u[:, 2] * e1[:, 1],
+                              u[:, 2] * e1[:, 0] - u[:, 0] * e1[:, 2],
+                              u[:, 0] * e1[:, 1] - u[:, 1] * e1[:, 0]])
         r = self.hand_radius_m
         rim = (c[:, None, :] + r * (self._rim[None, :, 0:1] * e1[:, None, :]
                                     + self._rim[None, :, 1:2] * e2[:, None, :])).reshape(-1, 3)
@@ -180,11 +183,14 @@ class SensorModel:
         in_view = (z > 0) & (np.abs(cam[:, 0]) <= th * z) & (np.abs(cam[:, 1]) <= tv * z) & \
                   (dist >= lo) & (dist <= hi)
         margin = 0.02
-        hits_env = cast_rays(pose.position_m, targets, occ_caps, occ_boxes, end_margin_m=margin)
-        hits_body = cast_rays(pose.position_m, targets, body, Boxes.empty(),
-                              ignore=self._ignore_body, end_margin_m=margin)
-        blocked = hits_env.blocked | hits_body.blocked
-        first = np.minimum(hits_env.first_hit_m, hits_body.first_hit_m)
+        # one capsule pass for the arms and the body (a limb never hides its own joints)
+        caps = Capsules(np.vstack([occ_caps.a, body.a]), np.vstack([occ_caps.b, body.b]),
+                        np.concatenate([occ_caps.r, body.r]))
+        ignore = np.hstack([np.zeros((len(targets), len(occ_caps)), dtype=bool), self._ignore_body])
+        hits = cast_rays(pose.position_m, targets, caps, occ_boxes, ignore=ignore,
+                         end_margin_m=margin)
+        blocked = hits.blocked
+        first = hits.first_hit_m
         # A hand resting on the box (or against a gripper) has no surface inside it: sample
         # points in occupied space do not count, rather than counting as hidden.
         counted = np.ones(len(self._owners))

@@ -1,0 +1,104 @@
+"""Planner service: fused hands + arm state + base state → arm targets, base commands, status."""
+
+from __future__ import annotations
+
+import logging
+import threading
+from typing import Literal
+
+from pydantic import Field
+
+from handover.config import ServiceSettings, register_service
+from handover.keys import (
+    ARM_STATE,
+    ARM_TARGET,
+    BASE_CMD,
+    BASE_STATE,
+    FUSED_HANDS,
+    PLANNER_EVENTS,
+    PLANNER_STATUS,
+)
+from handover.msgs import (
+    ArmState,
+    ArmTarget,
+    BaseCommand,
+    BaseState,
+    FusedHands,
+    PlannerEvent,
+    PlannerStatus,
+)
+from handover.planning.strategy import HandoverPlanner, PlannerParams
+from handover.transport.bus import Bus, Received
+from handover.transport.runtime import run_service
+
+__all__ = ["PlannerService", "PlannerSettings"]
+
+log = logging.getLogger(__name__)
+
+
+class PlannerSettings(ServiceSettings):
+    service: Literal["planner"] = "planner"
+    name: str = "planner"
+    rate_hz: float = Field(default=100.0, gt=0.0, le=1000.0)
+    status_hz: float = Field(default=10.0, gt=0.0)
+    #: Inputs older than this (receive clock) are ignored: a silent arm controller or base.
+    input_timeout_s: float = Field(default=0.5, gt=0.0)
+    planner: PlannerParams = Field(default_factory=PlannerParams)
+
+
+class PlannerService:
+    def __init__(self, settings: PlannerSettings, bus: Bus) -> None:
+        self.name = settings.name
+        self.rate_hz = settings.rate_hz
+        self.settings = settings
+        self.core = HandoverPlanner(settings.planner)
+        self.hands_in = bus.subscribe(FUSED_HANDS, FusedHands, wake=False)
+        self.arm_in = bus.subscribe(ARM_STATE, ArmState, wake=False)
+        self.base_in = bus.subscribe(BASE_STATE, BaseState, wake=False)
+        self.target_pub = bus.publisher(ARM_TARGET, ArmTarget)
+        self.base_pub = bus.publisher(BASE_CMD, BaseCommand)
+        self.status_pub = bus.publisher(PLANNER_STATUS, PlannerStatus)
+        self.event_pub = bus.publisher(PLANNER_EVENTS, PlannerEvent, block=True)
+        self._hands: Received[FusedHands] | None = None
+        self._arm: Received[ArmState] | None = None
+        self._base: Received[BaseState] | None = None
+        self._next_status_ns = 0
+        self._last_state = self.core.state
+
+    def _fresh(self, r: Received[ArmState] | Received[BaseState] | None, now_ns: int):  # type: ignore[no-untyped-def]
+        if r is None or now_ns - r.recv_ns > self.settings.input_timeout_s * 1e9:
+            return None
+        return r.msg
+
+    def step(self, now_ns: int) -> None:
+        self._hands = self.hands_in.latest() or self._hands
+        self._arm = self.arm_in.latest() or self._arm
+        self._base = self.base_in.latest() or self._base
+        h = self._hands
+        out = self.core.step(now_ns, h.msg if h else None, h.recv_ns if h else None,
+                             self._fresh(self._arm, now_ns), self._fresh(self._base, now_ns))
+        if out.arm_target is not None:
+            self.target_pub.put(out.arm_target)
+        if out.base_command is not None:
+            self.base_pub.put(out.base_command)
+        for e in out.events:
+            log.info("planner: %s → %s (%s)", e.from_state, e.to_state, e.reason)
+            self.event_pub.put(e)
+        if out.events or now_ns >= self._next_status_ns:
+            self._next_status_ns = now_ns + int(1e9 / self.settings.status_hz)
+            self.status_pub.put(out.status)
+
+    def health(self) -> tuple[str, str, dict[str, float]]:
+        status = "ok" if self.core.state != "aborted" else "error"
+        return status, f"state {self.core.state}", {
+            "delivery_error_m": min(self.core.delivery_error_m, 1e9)}
+
+    def close(self) -> None:
+        pass
+
+
+def run(settings: PlannerSettings, bus: Bus, stop: threading.Event) -> None:
+    run_service(PlannerService(settings, bus), bus, stop)
+
+
+register_service("planner", PlannerSettings, run, instances={"planner": {}})

@@ -1,0 +1,230 @@
+"""The paper's Table I: success rate and duration per method × experiment, from the lockstep sim.
+
+Every (experiment, repetition) has one seed, shared by all methods: each method meets the same
+receivers, sensor noise and timing (common random numbers), so differences between methods
+come from the methods. The simulation never learns which method it is running.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from collections import Counter
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+from handover.perception.fusion import FusionParams
+from handover.sim.lockstep import HandoverResult, SimSettings, run_handover
+from handover.sim.scenario import Scenario, load_scenario
+
+__all__ = [
+    "PAPER_TABLE1",
+    "Table1",
+    "format_table1",
+    "run_table1",
+    "seed_for",
+]
+
+#: Table I of the paper: success % and duration (mean, ±95 % CI) per method and experiment.
+PAPER_TABLE1: dict[str, dict[int, tuple[float, tuple[float, float] | None]]] = {
+    "top": {1: (96.7, (3.02, 0.33)), 2: (16.7, (3.77, 2.50)), 3: (90.0, (3.69, 0.28)), 4: (0.0, None)},
+    "bottom": {1: (26.7, (7.20, 0.46)), 2: (93.3, (4.09, 1.39)), 3: (0.0, None), 4: (90.0, (3.84, 0.90))},
+    "average": {1: (60.0, (4.32, 0.65)), 2: (40.0, (5.39, 0.8)), 3: (6.7, (9.55, 2.3)), 4: (0.0, None)},
+    "weighted": {1: (96.7, (3.18, 0.43)), 2: (90.0, (3.53, 0.99)), 3: (96.7, (3.88, 0.42)),
+                 4: (86.7, (3.05, 0.63))},
+}
+
+
+def seed_for(base_seed: int, experiment: int, rep: int) -> int:
+    """One seed per (experiment, repetition), independent of the method."""
+    return int(np.random.SeedSequence([base_seed, experiment, rep]).generate_state(1)[0])
+
+
+@dataclass
+class Cell:
+    method: str
+    experiment: int
+    results: list[HandoverResult]
+
+    @property
+    def n(self) -> int:
+        return len(self.results)
+
+    @property
+    def success_rate(self) -> float:
+        return sum(r.success for r in self.results) / max(self.n, 1)
+
+    def durations(self) -> list[float]:
+        return [r.duration_s for r in self.results if r.success and r.duration_s is not None]
+
+    def duration_stats(self) -> tuple[float | None, float | None]:
+        d = self.durations()
+        if not d:
+            return None, None
+        mean = float(np.mean(d))
+        if len(d) < 2:
+            return mean, None
+        half = float(stats.t.ppf(0.975, len(d) - 1) * np.std(d, ddof=1) / math.sqrt(len(d)))
+        return mean, half
+
+    def failures(self) -> dict[str, int]:
+        return dict(Counter(r.reason for r in self.results if not r.success))
+
+
+@dataclass
+class Table1:
+    scenario: Scenario
+    reps: int
+    base_seed: int
+    cells: dict[tuple[str, int], Cell]
+    wall_s: float
+    sim_s: float
+    jobs: int
+
+    def as_json(self) -> dict[str, Any]:
+        results: dict[str, dict[str, Any]] = {}
+        for (m, e), c in sorted(self.cells.items()):
+            mean, ci = c.duration_stats()
+            results.setdefault(m, {})[str(e)] = {
+                "success_rate": round(c.success_rate, 4), "n": c.n,
+                "duration_mean_s": None if mean is None else round(mean, 3),
+                "duration_ci95_s": None if ci is None else round(ci, 3),
+                "failures": c.failures(),
+            }
+        return {
+            "scenario": self.scenario.model_dump(mode="json"),
+            "reps": self.reps, "seed": self.base_seed, "jobs": self.jobs,
+            "wall_time_s": round(self.wall_s, 2), "simulated_time_s": round(self.sim_s, 1),
+            "sim_to_wall": round(self.sim_s / self.wall_s, 2) if self.wall_s else None,
+            "results": results,
+        }
+
+
+def _one(args: tuple[Scenario, int, int, str, SimSettings]) -> HandoverResult:
+    sc, experiment, seed, method, settings = args
+    s = settings.model_copy(update={"fusion": settings.fusion.model_copy(update={"method": method})})
+    r = run_handover(sc, experiment, seed, s)
+    r.events = []  # keep the inter-process payload small
+    return r
+
+
+def run_table1(
+    scenario: Scenario | str | Path = "default",
+    *,
+    methods: Sequence[str] = ("top", "bottom", "average", "weighted", "kalman"),
+    experiments: Sequence[int] = (1, 2, 3, 4),
+    reps: int = 30,
+    seed: int = 0,
+    jobs: int | None = None,
+    settings: SimSettings | None = None,
+    progress: Callable[[int, int, float], None] | None = None,
+) -> Table1:
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    settings = settings or SimSettings()
+    for m in methods:
+        FusionParams(method=m)  # pattern check
+        if m not in (*sc.sensor_ids, "average", "weighted", "kalman"):
+            raise ValueError(f"method {m!r} is unknown for scenario {sc.name!r}; valid: "
+                             f"{', '.join((*sc.sensor_ids, 'average', 'weighted', 'kalman'))}")
+    for e in experiments:
+        sc.experiment(e)
+    tasks = [(sc, e, seed_for(seed, e, r), m, settings)
+             for e in experiments for r in range(reps) for m in methods]
+    # interleave so that every worker gets a mix of cheap and expensive runs
+    index = {(e, seed_for(seed, e, r), m): (m, e) for e in experiments for r in range(reps)
+             for m in methods}
+    cells = {(m, e): Cell(m, e, []) for m in methods for e in experiments}
+    jobs = jobs or min(os.cpu_count() or 1, 8)
+    t0 = time.monotonic()
+    done = 0
+    sim_total = 0.0
+    if jobs <= 1:
+        for t in tasks:
+            r = _one(t)
+            cells[(t[3], t[1])].results.append(r)
+            sim_total += r.sim_time_s
+            done += 1
+            if progress:
+                progress(done, len(tasks), time.monotonic() - t0)
+    else:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            futs = {pool.submit(_one, t): t for t in tasks}
+            for f in as_completed(futs):
+                t = futs[f]
+                r = f.result()
+                cells[index[(t[1], t[2], t[3])]].results.append(r)
+                sim_total += r.sim_time_s
+                done += 1
+                if progress:
+                    progress(done, len(tasks), time.monotonic() - t0)
+    for c in cells.values():
+        c.results.sort(key=lambda r: r.seed)
+    return Table1(sc, reps, seed, cells, time.monotonic() - t0, sim_total, jobs)
+
+
+def format_table1(t: Table1) -> str:
+    methods = sorted({m for m, _ in t.cells}, key=lambda m: (m not in PAPER_TABLE1, m))
+    exps = sorted({e for _, e in t.cells})
+    lines = [f"Table I ({t.reps} repetitions per cell, scenario {t.scenario.name!r}, seed {t.base_seed}); "
+             "paper's value in brackets", ""]
+    head = f"{'method':10}" + "".join(f"{'Exp-' + str(e) + ' success %':>22}" for e in exps)
+    lines.append(head)
+    for m in methods:
+        row = f"{m:10}"
+        for e in exps:
+            c = t.cells[(m, e)]
+            paper = PAPER_TABLE1.get(m, {}).get(e)
+            pp = f"[{paper[0]:5.1f}]" if paper else "       "
+            row += f"{100 * c.success_rate:14.1f} {pp}"
+        lines.append(row)
+    lines.append("")
+    lines.append(f"{'method':10}" + "".join(f"{'Exp-' + str(e) + ' duration s':>24}" for e in exps))
+    for m in methods:
+        row = f"{m:10}"
+        for e in exps:
+            mean, ci = t.cells[(m, e)].duration_stats()
+            ours = "no data" if mean is None else (f"{mean:.2f} ± {ci:.2f}" if ci is not None else f"{mean:.2f}")
+            paper = PAPER_TABLE1.get(m, {}).get(e)
+            pd = "" if not paper else ("[no data]" if paper[1] is None else f"[{paper[1][0]:.2f}±{paper[1][1]:.2f}]")
+            row += f"{ours:>13} {pd:>10}"
+        lines.append(row)
+    lines.append("")
+    lines.append("failures by reason:")
+    for m in methods:
+        parts = []
+        for e in exps:
+            f = t.cells[(m, e)].failures()
+            if f:
+                parts.append(f"Exp-{e}: " + ", ".join(f"{k} {v}" for k, v in sorted(f.items())))
+        lines.append(f"  {m:10} " + ("; ".join(parts) or "none"))
+    lines.append("")
+    lines.append(f"{len(t.cells) * t.reps} handovers in {t.wall_s:.1f} s wall on {t.jobs} worker(s); "
+                 f"{t.sim_s:.0f} s simulated ({t.sim_s / max(t.wall_s, 1e-9):.1f}× real time)")
+    return "\n".join(lines)
+
+
+def progress_bar(done: int, total: int, elapsed_s: float) -> None:
+    width = 30
+    k = int(width * done / max(total, 1))
+    eta = elapsed_s / max(done, 1) * (total - done)
+    sys.stderr.write(f"\r[{'#' * k}{'.' * (width - k)}] {done}/{total}  {elapsed_s:5.0f} s"
+                     f"  eta {eta:4.0f} s")
+    if done == total:
+        sys.stderr.write("\n")
+    sys.stderr.flush()
+
+
+def write_outputs(t: Table1, out: Path) -> list[Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    p = out / "table1.json"
+    p.write_text(json.dumps(t.as_json(), indent=2))
+    return [p]
