@@ -61,6 +61,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from handover.bench import recorder_bench
 
         r = recorder_bench.main(args.n or 100_000, args.rate or 25_000.0)
+    elif name == "pipeline":
+        from handover.bench import pipeline_bench
+
+        r = pipeline_bench.main(args.seconds if args.seconds != 2.0 else 10.0)
+    elif name == "fusion":
+        from handover.bench import fusion_bench
+
+        r = fusion_bench.main(args.seeds)
     elif name == "controller":
         from handover.robot import bench as robot_bench
 
@@ -188,14 +196,18 @@ def register(add: Add) -> None:
     sp.add_argument("--log-level", default="INFO")
 
     sp = add("bench", cmd_bench, "run a benchmark and print its figures", zenoh=False)
-    sp.add_argument("which", choices=("codec", "hop", "recorder", "controller", "table1"),
+    sp.add_argument("which", choices=("codec", "hop", "pipeline", "recorder", "fusion", "controller",
+                                      "table1"),
                     help="codec: body-frame codec vs JSON; hop: zenoh latency between processes; "
-                         "recorder: MCAP recorder throughput; controller: 1 kHz step cost and the "
+                         "pipeline: sensor → fused hands → arm target across processes; "
+                         "recorder: MCAP recorder throughput; fusion: every method on a scripted "
+                         "occlusion vs an oracle; controller: 1 kHz step cost and the "
                          "paper's Fig. 9; table1: the paper's Table I from the simulation")
     sp.add_argument("--seconds", type=float, default=2.0, help="codec: measuring time")
     sp.add_argument("--rate", type=float, default=None, help="hop: Hz (30); recorder: msg/s offered (25000)")
     sp.add_argument("-n", type=int, default=None, help="samples (hop 600, recorder 100000)")
     sp.add_argument("--json", action="store_true", help="also print the figures as JSON")
+    sp.add_argument("--seeds", type=int, default=5, help="fusion: scripted occlusions to run")
     g = sp.add_argument_group("table1")
     g.add_argument("--reps", type=int, default=30, help="repetitions per method × experiment (30)")
     g.add_argument("--methods", type=_csv, default=["top", "bottom", "average", "weighted", "kalman"],

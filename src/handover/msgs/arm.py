@@ -42,6 +42,9 @@ class ArmTarget(Message):
     leader: Side = "left"
     gripper_left_closed: bool = True
     gripper_right_closed: bool = True
+    #: Source time of the freshest fused hands this target was computed with (0: none); the
+    #: receiver's clock minus this is the perception-to-command latency.
+    source_stamp_ns: TimeNs = 0
 
 
 class ArmSideState(Message):

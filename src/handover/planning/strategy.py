@@ -153,6 +153,7 @@ class HandoverPlanner:
         self._mode: Literal["up", "down", "unknown"] = "unknown"
         self.delivery_error_m = float("inf")
         self.hands_speed_m_s = 0.0
+        self._hands_silent = False
         self.reason = ""
 
     # -- transitions -------------------------------------------------------------------------
@@ -266,6 +267,8 @@ class HandoverPlanner:
         ev: list[PlannerEvent] = []
         base_cmd: BaseCommand | None = None
         raw_ok, why = self._trackable(now_ns, hands, hands_recv_ns)
+        self._hands_silent = hands_recv_ns is not None and \
+            now_ns - hands_recv_ns > self.p.hands_timeout_s * 1e9
         if raw_ok:
             self.untrackable_since_ns = None
             if self.trackable_since_ns is None:
@@ -317,6 +320,8 @@ class HandoverPlanner:
                 self._go(now_ns, "done", "box released", ev)
 
         target = self._arm_target(now_ns, arm, ev)
+        if target is not None and hands is not None:
+            target = target.model_copy(update={"source_stamp_ns": hands.stamp_ns})
         self._last_ns = now_ns
         self._seq += 1
         status = self._status(now_ns, hands)
@@ -362,6 +367,14 @@ class HandoverPlanner:
                              gripper_right_closed=self.grippers_closed)
         st = self.state
         final: GripperPose | None = None
+        if self._hands_silent and st in ("track", "return_to_base"):
+            # Perception is down (not just the hands hidden): freeze where we are until it is
+            # back, rather than moving on stale information.
+            self.cmd = self._both(self.cmd[self.leader])
+            return ArmTarget(seq=self._seq, stamp_ns=now_ns, mode="track",
+                             left=_msg(self.cmd["left"]), right=_msg(self.cmd["right"]),
+                             leader=self.leader, gripper_left_closed=self.grippers_closed,
+                             gripper_right_closed=self.grippers_closed)
         if st == "track" and self.location is not None:
             final = self._desired_leader_pose()
             goal = final

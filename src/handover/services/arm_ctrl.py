@@ -73,6 +73,7 @@ class ArmCtrlService:
         self.state_pub = bus.publisher(ARM_STATE, ArmState)
         self._next_state_ns = 0
         self._lag_steps = 0
+        self._started = False
         self.bus = bus
 
     def step(self, now_ns: int) -> None:
@@ -83,6 +84,10 @@ class ArmCtrlService:
         if latest is not None:
             self.loop.on_target(now_ns, latest.msg)
         if self.sim is not None:
+            if not self._started:
+                # start the simulated clock with the loop, not when the backend was built
+                self.sim.idle(max((now_ns - self.sim.time_ns) // round(self.sim.dt_s * 1e9), 0))
+                self._started = True
             # Keep simulated time with the wall clock: integrate every millisecond that passed.
             due = (now_ns - self.sim.time_ns) // round(self.sim.dt_s * 1e9)
             n = int(min(max(due, 1), self.settings.max_catch_up_steps))

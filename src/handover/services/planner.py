@@ -52,7 +52,8 @@ class PlannerService:
         self.rate_hz = settings.rate_hz
         self.settings = settings
         self.core = HandoverPlanner(settings.planner)
-        self.hands_in = bus.subscribe(FUSED_HANDS, FusedHands, wake=False)
+        # woken by fused hands: a target follows perception without waiting for the next tick
+        self.hands_in = bus.subscribe(FUSED_HANDS, FusedHands, wake=True)
         self.arm_in = bus.subscribe(ARM_STATE, ArmState, wake=False)
         self.base_in = bus.subscribe(BASE_STATE, BaseState, wake=False)
         self.target_pub = bus.publisher(ARM_TARGET, ArmTarget)
