@@ -61,14 +61,13 @@ def load_calibration_file(path: Path) -> Calibration:
 def _calibration(settings: FusionSettings) -> Calibration:
     if settings.calibration_file is not None:
         return load_calibration_file(settings.calibration_file)
-    import numpy as np
-
     from handover.sim.lockstep import build_sim_calibration
     from handover.sim.scenario import load_scenario
+    from handover.sim.world import sim_stream
 
     assert settings.calibration_scenario is not None
     sc = load_scenario(settings.calibration_scenario)
-    return build_sim_calibration(sc, np.random.default_rng(settings.calibration_seed))
+    return build_sim_calibration(sc, sim_stream(settings.calibration_seed, "calibration"))
 
 
 class FusionService:

@@ -105,8 +105,9 @@ class _SimFrames:
                              f"{', '.join(sc.sensor_ids)}")
         self.sc = sc
         self.spec = spec
-        seed = np.random.SeedSequence([settings.sim.seed, sum(map(ord, settings.sensor_id))])
-        self.rng = np.random.default_rng(seed)
+        from handover.sim.world import sim_stream
+
+        self.rng = sim_stream(settings.sim.seed, f"sensor:{settings.sensor_id}")
         self.model = SensorModel(spec, self.rng, sc.receiver.hand_radius_m)
         self.inbox = bus.subscribe(SIM_WORLD, WorldSnapshot, wake=False)
         self.snapshot: WorldSnapshot | None = None

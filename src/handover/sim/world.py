@@ -29,6 +29,7 @@ __all__ = [
     "arm_segments_in_robot",
     "box_pose_from_grippers",
     "judge_delivery",
+    "sim_stream",
 ]
 
 F = NDArray[np.float64]
@@ -155,6 +156,13 @@ def judge_delivery(
     return Judgement(True, "delivered", el, er, detail)
 
 
+def sim_stream(seed: int, name: str) -> np.random.Generator:
+    """The random stream ``name`` of repetition ``seed``: the lockstep simulation and the
+    distributed services (world, each simulated sensor, the fusion's drawn calibration error)
+    draw from the same named streams, so one seed means one receiver, one set of sensor errors."""
+    return np.random.default_rng(np.random.SeedSequence([seed, *name.encode()]))
+
+
 class World:
     """One repetition of one experiment: everything the sensors can see, and the truth."""
 
@@ -162,13 +170,11 @@ class World:
         self.sc = scenario
         self.experiment = experiment
         self.seed = seed
-        root = np.random.SeedSequence(seed)
-        streams = root.spawn(4 + len(scenario.sensors))
-        self.rng_receiver = np.random.default_rng(streams[0])
-        self.rng_timing = np.random.default_rng(streams[1])
-        self.rng_calibration = np.random.default_rng(streams[2])
-        self.rng_layout = np.random.default_rng(streams[3])
-        self.sensor_rngs = [np.random.default_rng(s) for s in streams[4:]]
+        self.rng_receiver = sim_stream(seed, "receiver")
+        self.rng_timing = sim_stream(seed, "timing")
+        self.rng_calibration = sim_stream(seed, "calibration")
+        self.rng_layout = sim_stream(seed, "layout")
+        self.sensor_rngs = [sim_stream(seed, f"sensor:{s.sensor_id}") for s in scenario.sensors]
         r = scenario.robot
         start = float(self.rng_layout.uniform(r.start_distance_m.lo, r.start_distance_m.hi))
         self.receiver = ReceiverModel(draw_receiver(scenario, experiment, start, self.rng_receiver),

@@ -1,0 +1,85 @@
+"""Settings: validated at load, errors name the file and field, instances match services/."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+import handover.services  # noqa: F401  (registers the services)
+from handover.config import (
+    ConfigError,
+    apply_overrides,
+    load_settings,
+    parse_override,
+    registered_instances,
+)
+from handover.transport.zenoh_config import ZenohSettings, settings_from_args
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("name", sorted(registered_instances()))
+def test_each_instance_matches_its_services_folder(name: str) -> None:
+    from_file, _ = load_settings(REPO / "services" / name / "config.toml")
+    built_in, _ = load_settings(name)
+    assert from_file == built_in
+
+
+def test_unknown_key_is_an_error_naming_file_and_field(tmp_path: Path) -> None:
+    p = tmp_path / "f.toml"
+    p.write_text('service = "fusion"\nname = "fusion"\n[fusion]\nmethd = "kalman"\n')
+    with pytest.raises(ConfigError, match=r"(?s)f\.toml.*fusion\.methd"):
+        load_settings(p)
+
+
+def test_bad_values_and_kinds(tmp_path: Path) -> None:
+    p = tmp_path / "g.toml"
+    p.write_text('service = "fusion"\nname = "fusion"\nheartbeat_hz = -1\n')
+    with pytest.raises(ConfigError, match="heartbeat_hz"):
+        load_settings(p)
+    p.write_text('service = "teleporter"\nname = "x"\n')
+    with pytest.raises(ConfigError, match="must be one of .*fusion"):
+        load_settings(p)
+    p.write_text("not toml = = =")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_settings(p)
+    with pytest.raises(ConfigError, match="instances: .*kinect_top"):
+        load_settings("no_such_instance")
+    with pytest.raises(ConfigError, match="no such settings file"):
+        load_settings(tmp_path / "missing.toml")
+
+
+def test_overrides_parse_toml_values() -> None:
+    assert parse_override("fusion.method=kalman") == (["fusion", "method"], "kalman")
+    assert parse_override("rate_hz=50") == (["rate_hz"], 50)
+    assert parse_override("x.y=[1, 2]") == (["x", "y"], [1, 2])
+    with pytest.raises(ConfigError, match="KEY=VALUE"):
+        parse_override("oops")
+    assert apply_overrides({"a": {"b": 1}}, ["a.c=2"]) == {"a": {"b": 1, "c": 2}}
+    s, _ = load_settings("fusion", ["fusion.method=kalman", "fusion.staleness_ms=50"])
+    assert s.fusion.method == "kalman" and s.fusion.staleness_ms == 50  # type: ignore[attr-defined]
+    with pytest.raises(ConfigError, match="fusion.method"):
+        load_settings("fusion", ["fusion.method=NOT VALID"])
+
+
+def test_zenoh_precedence_file_env_cli() -> None:
+    import argparse
+
+    from handover.transport.zenoh_config import add_zenoh_args
+
+    ap = argparse.ArgumentParser()
+    add_zenoh_args(ap)
+    base = ZenohSettings(connect=("tcp/10.0.0.1:7447",))
+    env = {"HANDOVER_ZENOH_CONNECT": "tcp/10.0.0.2:7447,tcp/10.0.0.3:7447"}
+    s = settings_from_args(ap.parse_args([]), base, env)
+    assert s.connect == ("tcp/10.0.0.2:7447", "tcp/10.0.0.3:7447")
+    s = settings_from_args(ap.parse_args(["-e", "tcp/10.0.0.4:7447", "-m", "peer"]), base, env)
+    assert s.connect == ("tcp/10.0.0.4:7447",) and s.mode == "peer"
+    assert not s.multicast_scouting
+    pairs = dict(s.to_json5_pairs())
+    assert pairs["scouting/multicast/enabled"] == "false"
+    with pytest.raises(ValueError, match="no known scheme"):
+        ZenohSettings(connect=("10.0.0.1:7447",))
+    with pytest.raises(ValueError, match="KEY:JSON5"):
+        settings_from_args(ap.parse_args(["--cfg", "nocolon"]), base, {})

@@ -1,0 +1,67 @@
+"""``handover up``: the distributed system succeeds, its log replays, it agrees with lockstep."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from handover.logs.mcap_io import ReadReport, iter_log
+from handover.logs.replay import replay
+from handover.perception.fusion import FusionParams
+from handover.sim.lockstep import SimSettings, run_handover
+from handover.sim.scenario import load_scenario
+from handover.tools.launcher import UpOptions, run_up
+
+#: Seeds tried in order; the distributed run is real-time and not bit-reproducible, so a
+#: stochastic miss (the lockstep table puts weighted/kalman at 80-100 % per experiment) gets
+#: one more receiver, never more.
+SEEDS = (1, 2)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["weighted", "kalman"])
+@pytest.mark.parametrize("experiment", [1, 2, 3, 4])
+def test_handover_up_succeeds_and_agrees_with_lockstep(experiment: int, method: str,
+                                                       tmp_path: Path) -> None:
+    sc = load_scenario("default")
+    attempts = []
+    for seed in SEEDS:
+        rec = tmp_path / f"up-{seed}.mcap" if experiment == 3 else None
+        r = run_up(UpOptions(experiment=experiment, method=method, seed=seed, record=rec,
+                             log_dir=tmp_path / f"logs-{seed}", timeout_s=90))
+        assert not r.died, f"services died: {r.died}"
+        assert r.outcome is not None, "no outcome"
+        attempts.append((seed, r.outcome.reason))
+        if r.outcome.success:
+            break
+    else:
+        pytest.fail(f"exp {experiment} {method}: no success in {attempts}")
+    o = r.outcome
+    assert o.duration_s is not None
+    ls = run_handover(sc, experiment, seed, SimSettings(fusion=FusionParams(method=method)))
+    if ls.success:
+        assert ls.duration_s is not None
+        # same receiver and sensor errors (same seed); real-time scheduling changes the rest
+        assert abs(o.duration_s - ls.duration_s) <= max(3.0, ls.duration_s), \
+            (o.duration_s, ls.duration_s)
+    if rec is not None:
+        report = ReadReport()
+        keys = {x.key for x in iter_log(rec, report=report)}
+        assert report.complete
+        for k in ("handover/sensors/top/body", "handover/sensors/bottom/body",
+                  "handover/fusion/hands", "handover/arm/target", "handover/arm/state",
+                  "handover/planner/events", "handover/sim/truth", "handover/sim/outcome"):
+            assert k in keys, k
+        from handover.tools.procs import ManagedProcess, free_port, handover_cmd, wait_for_port
+        from handover.transport.bus import open_session
+        from handover.transport.zenoh_config import ZenohSettings
+
+        port = free_port()
+        ep = f"tcp/127.0.0.1:{port}"
+        with ManagedProcess("router", handover_cmd("router", "-l", ep)):
+            wait_for_port("127.0.0.1", port)
+            s = open_session(ZenohSettings(connect=(ep,)))
+            stats = replay(s, rec, rate=None)
+            s.close()
+        assert stats.published == report.messages
