@@ -8,7 +8,7 @@ little-endian bytes (see :mod:`handover.codec`), in JSON they are nested lists.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Annotated, Any, ClassVar, Literal
+from typing import Annotated, Any, ClassVar, Literal, Self
 
 import numpy as np
 from numpy.typing import NDArray
@@ -240,6 +240,8 @@ class Message(BaseModel):
     array_fields: ClassVar[frozenset[str]] = frozenset()
     #: Nested message-valued field names (possibly Optional or tuples of messages).
     nested_fields: ClassVar[frozenset[str]] = frozenset()
+    #: The ArraySpec of each array field.
+    array_specs: ClassVar[dict[str, ArraySpec]] = {}
 
     schema_version: Literal[1] = SCHEMA_VERSION
 
@@ -248,17 +250,35 @@ class Message(BaseModel):
         super().__pydantic_init_subclass__(**kwargs)
         arrays: set[str] = set()
         nested: set[str] = set()
+        specs: dict[str, ArraySpec] = {}
         for name, info in cls.model_fields.items():
-            if any(isinstance(m, ArraySpec) for m in info.metadata):
+            spec = next((m for m in info.metadata if isinstance(m, ArraySpec)), None)
+            if spec is None:
+                spec = _optional_array_spec(info.annotation)
+            if spec is not None:
                 arrays.add(name)
+                specs[name] = spec
             elif _mentions_message(info.annotation):
                 nested.add(name)
-            elif _mentions_optional_array(info.annotation):
-                arrays.add(name)
         cls.array_fields = frozenset(arrays)
         cls.nested_fields = frozenset(nested)
+        cls.array_specs = specs
         if not cls.schema_name:
             cls.schema_name = f"handover.{cls.__name__}"
+
+
+    @classmethod
+    def trusted(cls, **fields: Any) -> Self:
+        """Build without validation, for values our own code computed in a hot loop (the
+        simulation, the controller's state). Arrays are cast to the schema's dtype, so the wire
+        form stays exact, and made read-only; every receiver's decoder still validates all."""
+        for name, spec in cls.array_specs.items():
+            v = fields.get(name)
+            if v is not None:
+                a = np.array(v, dtype=spec.np_dtype)  # a private copy
+                a.flags.writeable = False
+                fields[name] = a
+        return cls.model_construct(**fields)
 
 
 def _mentions_message(annotation: Any) -> bool:
@@ -268,11 +288,12 @@ def _mentions_message(annotation: Any) -> bool:
     return any(_mentions_message(a) for a in args)
 
 
-def _mentions_optional_array(annotation: Any) -> bool:
+def _optional_array_spec(annotation: Any) -> ArraySpec | None:
     # ``array_field(...) | None`` keeps the ArraySpec inside the union's Annotated member.
     for a in getattr(annotation, "__args__", ()):
-        if any(isinstance(m, ArraySpec) for m in getattr(a, "__metadata__", ())):
-            return True
-    return False
+        for m in getattr(a, "__metadata__", ()):
+            if isinstance(m, ArraySpec):
+                return m
+    return None
 
 

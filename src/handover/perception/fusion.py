@@ -327,7 +327,7 @@ class FusionEngine:
             mode = update_palm_mode(self._palm[side], t_s, [v.normal_in_robot if not v.stale else None
                                                             for v in views],
                                     [v.weight for v in views], self.params.palm)
-            hands[side] = HandEstimate(
+            hands[side] = HandEstimate.trusted(
                 position_in_robot_m=pos, covariance_m2=cov,
                 weights=np.array([v.weight for v in views]),
                 occluded=np.array([v.occluded for v in views], dtype=bool),
@@ -335,7 +335,7 @@ class FusionEngine:
                 palm_mode=mode, valid=bool(valid),
             )
         self._seq += 1
-        return FusedHands(seq=self._seq, stamp_ns=max(stamp_ns, 0), host_time_ns=recv_ns,
+        return FusedHands.trusted(seq=self._seq, stamp_ns=max(stamp_ns, 0), host_time_ns=recv_ns,
                           method=self.method.name, sensor_ids=self.sensor_ids,
                           left=hands["left"], right=hands["right"])
 

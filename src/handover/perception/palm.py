@@ -49,7 +49,8 @@ def compute_palm_normal(
     hand, wrist, thumb, tip = HAND_JOINTS[side]
     u = joints_in_robot_m[tip] - joints_in_robot_m[wrist]
     v = joints_in_robot_m[thumb] - joints_in_robot_m[hand]
-    n = np.cross(u, v) if side == "left" else np.cross(v, u)
+    a, b = (u, v) if side == "left" else (v, u)
+    n = np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
     norm = float(np.linalg.norm(n))
     if not norm > 1e-6:
         return None

@@ -59,7 +59,7 @@ def compute_handover_location(
         raise ValueError("hands are vertically aligned: d_xy is undefined")
     # Eq. 14 only drops z; we renormalise so that the grippers stay exactly l_h apart.
     d_xy = d_xy / nxy
-    o = offset_m * np.cross(K, d_xy)  # eq. 15
+    o = offset_m * np.array([-d_xy[1], d_xy[0], 0.0])  # eq. 15: k × d_xy, written out
     lift = (l_v_m * K) if mode == "up" else np.zeros(3)  # eq. 17's l_v as a vertical vector
     left = centre + d_xy * (l_h_m / 2.0) + o + lift  # eq. 16/17
     right = centre - d_xy * (l_h_m / 2.0) + o + lift

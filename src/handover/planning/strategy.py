@@ -231,7 +231,7 @@ class HandoverPlanner:
         """Back off from the last location to where the approach to it began (its waypoint)."""
         assert self.location is not None
         final = self._desired_leader_pose()
-        toward_robot = np.cross(np.array([0.0, 0.0, 1.0]), self.location.d_xy)
+        toward_robot = np.array([-self.location.d_xy[1], self.location.d_xy[0], 0.0])  # k × d_xy
         pos = np.clip(final.position_in_robot_m + toward_robot * self.p.clearance_m,
                       self.p.reach_min_m, self.p.reach_max_m)
         return GripperPose(pos, final.orientation_in_robot_wxyz)
@@ -371,7 +371,7 @@ class HandoverPlanner:
             # Perception is down (not just the hands hidden): freeze where we are until it is
             # back, rather than moving on stale information.
             self.cmd = self._both(self.cmd[self.leader])
-            return ArmTarget(seq=self._seq, stamp_ns=now_ns, mode="track",
+            return ArmTarget.trusted(seq=self._seq, stamp_ns=now_ns, mode="track",
                              left=_msg(self.cmd["left"]), right=_msg(self.cmd["right"]),
                              leader=self.leader, gripper_left_closed=self.grippers_closed,
                              gripper_right_closed=self.grippers_closed)
@@ -379,7 +379,7 @@ class HandoverPlanner:
             final = self._desired_leader_pose()
             goal = final
             if self._stage == "waypoint":
-                toward_robot = np.cross(np.array([0.0, 0.0, 1.0]), self.location.d_xy)
+                toward_robot = np.array([-self.location.d_xy[1], self.location.d_xy[0], 0.0])  # k × d_xy
                 goal = GripperPose(final.position_in_robot_m + toward_robot * self.p.clearance_m,
                                    final.orientation_in_robot_wxyz)
                 if self.cmd[self.leader].distance_to_m(goal) < self.p.waypoint_tolerance_m:
@@ -407,7 +407,7 @@ class HandoverPlanner:
                         self.hands_speed_m_s < self.p.deliver_max_hand_speed_m_s:
                     self._go(now_ns, "deliver", f"both grippers within {err * 100:.1f} cm, hands "
                              f"moving {self.hands_speed_m_s * 100:.1f} cm/s", ev)
-        return ArmTarget(seq=self._seq, stamp_ns=now_ns, mode="track",
+        return ArmTarget.trusted(seq=self._seq, stamp_ns=now_ns, mode="track",
                          left=_msg(self.cmd["left"]), right=_msg(self.cmd["right"]),
                          leader=self.leader, gripper_left_closed=self.grippers_closed,
                          gripper_right_closed=self.grippers_closed)
@@ -415,7 +415,7 @@ class HandoverPlanner:
     def _status(self, now_ns: int, hands: FusedHands | None) -> PlannerStatus:
         loc = self.location
         zero = np.zeros(3)
-        return PlannerStatus(
+        return PlannerStatus.trusted(
             seq=self._seq, stamp_ns=now_ns, state=self.state, state_since_ns=self.state_since_ns,
             leader=self.leader, palm_mode=self._mode,
             trackable_left=bool(hands is not None and hands.left.valid),
@@ -432,5 +432,5 @@ def _pose(p: PoseTarget) -> GripperPose:
 
 
 def _msg(p: GripperPose) -> PoseTarget:
-    return PoseTarget(position_in_robot_m=p.position_in_robot_m,
+    return PoseTarget.trusted(position_in_robot_m=p.position_in_robot_m,
                       orientation_in_robot_wxyz=p.orientation_in_robot_wxyz)

@@ -27,7 +27,7 @@ def _pose(p: PoseTarget) -> GripperPose:
 
 
 def _msg(p: GripperPose) -> PoseTarget:
-    return PoseTarget(
+    return PoseTarget.trusted(
         position_in_robot_m=np.asarray(p.position_in_robot_m),
         orientation_in_robot_wxyz=np.asarray(p.orientation_in_robot_wxyz),
     )
@@ -164,7 +164,7 @@ class ArmControlLoop:
         sides = {}
         for name, c, t in (("left", cur.left, tgt.left), ("right", cur.right, tgt.right)):
             ctrl = (out.left if name == "left" else out.right) if out is not None else None
-            sides[name] = ArmSideState(
+            sides[name] = ArmSideState.trusted(
                 pose=_msg(c),
                 target=_msg(t),
                 position_error_m=ctrl.position_error_m if ctrl else 0.0,
@@ -175,7 +175,7 @@ class ArmControlLoop:
         self._seq += 1
         counts = {k: int(v) for k, v in self.governor.counts.items()}
         counts.update({k: int(v) for k, v in self.counters.items()})
-        return ArmState(
+        return ArmState.trusted(
             seq=self._seq,
             stamp_ns=now_ns,
             status=status,  # type: ignore[arg-type]

@@ -66,39 +66,39 @@ def segment_capsule_hits(origin: F, targets: F, caps: Capsules, ignore: NDArray[
 
     Returns (R,) distances (inf where no capsule is touched before ``target − end_margin``).
     ``ignore`` (R, C) masks capsules a ray must not test (a joint's own limb).
+
+    All rays share one origin (the sensor), so the closest-point computation between the ray
+    segments and the capsule axes (Ericson, Real-Time Collision Detection 5.1.9) needs only
+    (R, C) dot products: no (R, C, 3) intermediates.
     """
     R = targets.shape[0]
     if len(caps) == 0 or R == 0:
         return np.full(R, np.inf)
     d1 = targets - origin  # (R,3) ray segments
-    L = np.linalg.norm(d1, axis=1)
-    d1 = d1 * ((np.maximum(L - end_margin_m, 0.0)) / np.maximum(L, 1e-12))[:, None]
+    L = np.sqrt(np.einsum("ij,ij->i", d1, d1))
+    d1 = d1 * (np.maximum(L - end_margin_m, 0.0) / np.maximum(L, 1e-12))[:, None]
     d2 = caps.b - caps.a  # (C,3)
-    r = origin[None, :] - caps.a  # (C,3) p1 - p2
+    r = origin[None, :] - caps.a  # (C,3): origin − capsule start, shared by every ray
     a = np.einsum("ij,ij->i", d1, d1)[:, None]  # (R,1)
     e = np.einsum("ij,ij->i", d2, d2)[None, :]  # (1,C)
-    f = np.einsum("cj,cj->c", r, d2)[None, :]  # (1,C): d2·r
-    c = d1 @ r.T  # (R,C): d1·r
+    f = np.einsum("ij,ij->i", d2, r)[None, :]  # (1,C)
+    rr = np.einsum("ij,ij->i", r, r)[None, :]  # (1,C)
+    c = d1 @ r.T  # (R,C)
     b = d1 @ d2.T  # (R,C)
     denom = a * e - b * b
     with np.errstate(divide="ignore", invalid="ignore"):
         s = np.where(denom > 1e-12, np.clip((b * f - c * e) / denom, 0.0, 1.0), 0.0)
         t = np.where(e > 1e-12, (b * s + f) / e, 0.0)
-    # clamp t and recompute s (Ericson, Real-Time Collision Detection 5.1.9)
-    t_cl = np.clip(t, 0.0, 1.0)
-    with np.errstate(divide="ignore", invalid="ignore"):
         s = np.where(t < 0.0, np.clip(-c / a, 0.0, 1.0),
                      np.where(t > 1.0, np.clip((b - c) / a, 0.0, 1.0), s))
-    t = t_cl
-    p1 = origin[None, None, :] + s[:, :, None] * d1[:, None, :]
-    p2 = caps.a[None, :, :] + t[:, :, None] * d2[None, :, :]
-    dist2 = np.einsum("rcj,rcj->rc", p1 - p2, p1 - p2)
+    t = np.clip(t, 0.0, 1.0)
+    # |r + s d1 − t d2|² expanded in the dot products above
+    dist2 = rr + s * s * a + t * t * e + 2.0 * s * c - 2.0 * t * f - 2.0 * s * t * b
     hit = dist2 < (caps.r[None, :] ** 2)
     if ignore is not None:
         hit &= ~ignore
     # depth of contact ≈ closest-approach parameter along the ray, pulled back by the radius
-    depth = s * np.sqrt(a) - caps.r[None, :]
-    depth = np.where(hit, np.maximum(depth, 0.0), np.inf)
+    depth = np.where(hit, np.maximum(s * np.sqrt(a) - caps.r[None, :], 0.0), np.inf)
     return depth.min(axis=1)  # type: ignore[no-any-return]
 
 

@@ -30,6 +30,7 @@ from scipy.spatial.transform import Rotation
 from handover.k4abt import NUM_JOINTS, Confidence, Joint
 from handover.msgs import Body, BodyFrame
 from handover.sim.geometry import Boxes, Capsules, cast_rays, points_inside
+from handover.sim.quat import quat_from_matrices_wxyz, quat_multiply_wxyz
 from handover.sim.scenario import SensorSpec
 
 __all__ = [
@@ -137,8 +138,12 @@ class SensorModel:
         ang = 2 * np.pi * np.arange(n_rim) / max(n_rim, 1)
         self._rim = np.column_stack([np.cos(ang), np.sin(ang)])  # (n_rim, 2) on the disk
         self._hand_like = np.array([int(j) for j in HAND_LIKE])
-        owners = list(range(NUM_JOINTS)) + [int(j) for j in HAND_LIKE for _ in range(n_rim)]
+        # Rays are cast for the joints the system uses: the torso (is a body there?) and the
+        # hands (where are they?). Legs and face joints get the field-of-view test only.
+        self._traced = np.array(sorted({int(j) for j in (*TORSO_JOINTS, *HAND_LIKE)}))
+        owners = [int(j) for j in self._traced] + [int(j) for j in HAND_LIKE for _ in range(n_rim)]
         self._owners = np.array(owners)
+        self._n_traced = len(self._traced)
         self._counts = np.bincount(self._owners, minlength=NUM_JOINTS).astype(np.float64)
         self._ignore_body = np.zeros((len(owners), len(BODY_CAPSULES)), dtype=bool)
         for r, j in enumerate(owners):
@@ -155,7 +160,7 @@ class SensorModel:
     def _targets(self, pose: SensorPose, joints_world: F) -> F:
         """Joint centres, then rim points of each hand-like joint's silhouette disk."""
         if len(self._rim) == 0:
-            return joints_world
+            return joints_world[self._traced]
         c = joints_world[self._hand_like]
         u = c - pose.position_m
         u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-9)
@@ -169,19 +174,24 @@ class SensorModel:
         r = self.hand_radius_m
         rim = (c[:, None, :] + r * (self._rim[None, :, 0:1] * e1[:, None, :]
                                     + self._rim[None, :, 1:2] * e2[:, None, :])).reshape(-1, 3)
-        return np.vstack([joints_world, rim])
+        return np.vstack([joints_world[self._traced], rim])
 
     def visibility(self, pose: SensorPose, joints_world: F, body: Capsules, occ_caps: Capsules,
                    occ_boxes: Boxes) -> tuple[F, F, F]:
         """Visible fraction per joint, distance per joint, occluder gap per joint (m)."""
         targets = self._targets(pose, joints_world)
-        cam = pose.to_camera(targets)
-        z = cam[:, 2]
         th, tv = self._tan_fov
         lo, hi = self.spec.range_m
-        dist = np.linalg.norm(cam, axis=1)
-        in_view = (z > 0) & (np.abs(cam[:, 0]) <= th * z) & (np.abs(cam[:, 1]) <= tv * z) & \
-                  (dist >= lo) & (dist <= hi)
+
+        def in_view_of(cam: F) -> tuple[NDArray[np.bool_], F]:
+            z = cam[:, 2]
+            d = np.linalg.norm(cam, axis=1)
+            ok = (z > 0) & (np.abs(cam[:, 0]) <= th * z) & (np.abs(cam[:, 1]) <= tv * z) & \
+                (d >= lo) & (d <= hi)
+            return ok, d
+
+        in_view_all, dist_all = in_view_of(pose.to_camera(joints_world))
+        in_view, dist = in_view_of(pose.to_camera(targets))
         margin = 0.02
         # one capsule pass for the arms and the body (a limb never hides its own joints)
         caps = Capsules(np.vstack([occ_caps.a, body.a]), np.vstack([occ_caps.b, body.b]),
@@ -193,15 +203,18 @@ class SensorModel:
         first = hits.first_hit_m
         # A hand resting on the box (or against a gripper) has no surface inside it: sample
         # points in occupied space do not count, rather than counting as hidden.
+        nt = self._n_traced
         counted = np.ones(len(self._owners))
-        counted[NUM_JOINTS:] = ~points_inside(targets[NUM_JOINTS:], occ_caps, occ_boxes)
+        counted[nt:] = ~points_inside(targets[nt:], occ_caps, occ_boxes)
         seen = (in_view & ~blocked).astype(np.float64) * counted
         n = np.bincount(self._owners, weights=counted, minlength=NUM_JOINTS)
-        frac = np.bincount(self._owners, weights=seen, minlength=NUM_JOINTS) / np.maximum(n, 1.0)
+        frac = in_view_all.astype(np.float64)  # untraced joints: field of view and range only
+        frac[self._traced] = (np.bincount(self._owners, weights=seen, minlength=NUM_JOINTS)
+                              / np.maximum(n, 1.0))[self._traced]
         gap_ray = np.where(np.isfinite(first), np.maximum(dist - first, 0.0), 0.0)
         gap = np.zeros(NUM_JOINTS)
         np.maximum.at(gap, self._owners, gap_ray)
-        return frac, dist[:NUM_JOINTS], gap
+        return frac, dist_all, gap
 
     # -- one frame ------------------------------------------------------------------------------
     def capture(self, t_s: float, host_time_ns: int, pose: SensorPose, joints_world: F,
@@ -223,7 +236,7 @@ class SensorModel:
         if not self.tracked:
             self.est = None
             self.out = None
-            return BodyFrame(bodies_in_view=0, body=None, **frame_kw)  # type: ignore[arg-type]
+            return BodyFrame.trusted(bodies_in_view=0, body=None, **frame_kw)  # type: ignore[arg-type]
         true_cam = pose.to_camera(joints_world)
         ray = true_cam / np.maximum(np.linalg.norm(true_cam, axis=1, keepdims=True), 1e-9)
         meas = (true_cam + self.bias_const + ray * (nz.systematic_fraction * dist)[:, None]
@@ -255,12 +268,11 @@ class SensorModel:
         conf = np.full(NUM_JOINTS, int(Confidence.MEDIUM), dtype=np.uint8)
         conf[~full] = int(Confidence.LOW)
         # orientations: world → camera
-        wx = orient_world[:, [1, 2, 3, 0]]
-        q_cam = (Rotation.from_matrix(pose.rotation.T) * Rotation.from_quat(wx)).as_quat()
-        q_wxyz = q_cam[:, [3, 0, 1, 2]]
-        body_msg = Body(body_id=1, position_in_camera_m=out.astype(np.float32),
+        q_cam_world = quat_from_matrices_wxyz(pose.rotation.T[None])[0]
+        q_wxyz = quat_multiply_wxyz(q_cam_world[None, :], orient_world)
+        body_msg = Body.trusted(body_id=1, position_in_camera_m=out.astype(np.float32),
                         orientation_in_camera_wxyz=q_wxyz.astype(np.float32), confidence=conf)
-        return BodyFrame(bodies_in_view=1, body=body_msg, **frame_kw)  # type: ignore[arg-type]
+        return BodyFrame.trusted(bodies_in_view=1, body=body_msg, **frame_kw)  # type: ignore[arg-type]
 
     def _update_tracking(self, t_s: float, torso_frac: float) -> None:
         tk = self.spec.tracker
