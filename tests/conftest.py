@@ -56,8 +56,11 @@ def router_process(tmp_path: Path) -> Iterator[tuple[str, ManagedProcess]]:
     """A separate ``handover router`` process (for tests that kill or restart it)."""
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
-    p = ManagedProcess("router", [sys.executable, "-m", "handover", "router", "-l", ep],
-                       log_path=tmp_path / "router.log")
+    p = ManagedProcess(
+        "router",
+        [sys.executable, "-m", "handover", "router", "-l", ep],
+        log_path=tmp_path / "router.log",
+    )
     wait_for_port("127.0.0.1", port)
     yield ep, p
     p.stop()

@@ -23,18 +23,27 @@ def wait_until(pred: Callable[[], bool], timeout_s: float = 10.0, what: str = "c
         ev.wait(0.02)
 
 
-def make_frame(seq: int = 0, sensor_id: str = "top", seed: int = 0, t_ns: int | None = None,
-               body: bool = True) -> BodyFrame:
+def make_frame(
+    seq: int = 0, sensor_id: str = "top", seed: int = 0, t_ns: int | None = None, body: bool = True
+) -> BodyFrame:
     rng = np.random.default_rng(seed)
     q = rng.normal(size=(NUM_JOINTS, 4))
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     t = time.time_ns() if t_ns is None else t_ns
     return BodyFrame(
-        sensor_id=sensor_id, seq=seq, sensor_time_ns=t, host_time_ns=t,
+        sensor_id=sensor_id,
+        seq=seq,
+        sensor_time_ns=t,
+        host_time_ns=t,
         bodies_in_view=1 if body else 0,
-        body=Body(body_id=1, position_in_camera_m=rng.uniform(-1.5, 1.5, (NUM_JOINTS, 3)),
-                  orientation_in_camera_wxyz=q, confidence=rng.integers(0, 4, NUM_JOINTS))
-        if body else None,
+        body=Body(
+            body_id=1,
+            position_in_camera_m=rng.uniform(-1.5, 1.5, (NUM_JOINTS, 3)),
+            orientation_in_camera_wxyz=q,
+            confidence=rng.integers(0, 4, NUM_JOINTS),
+        )
+        if body
+        else None,
     )
 
 
@@ -49,9 +58,14 @@ def sync_link(pub, inbox, sensor_id: str = "top") -> None:  # type: ignore[no-un
     in flight before the barrier can show up afterwards.
     """
     got: list[int] = []
-    wait_until(lambda: (pub.put(make_frame(0, sensor_id)),
-                        got.extend(r.msg.seq for r in inbox.take()), bool(got))[2],
-               what="link up")
+    wait_until(
+        lambda: (
+            pub.put(make_frame(0, sensor_id)),
+            got.extend(r.msg.seq for r in inbox.take()),
+            bool(got),
+        )[2],
+        what="link up",
+    )
     pub.put(make_frame(BARRIER_SEQ, sensor_id))
     seen = [False]
 

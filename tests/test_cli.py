@@ -9,8 +9,22 @@ import pytest
 
 from handover.cli import build_parser, main
 
-COMMANDS = ["router", "run", "record", "replay", "export", "monitor", "echo", "keys", "estop",
-            "config", "up", "bench", "calibrate", "sim"]
+COMMANDS = [
+    "router",
+    "run",
+    "record",
+    "replay",
+    "export",
+    "monitor",
+    "echo",
+    "keys",
+    "estop",
+    "config",
+    "up",
+    "bench",
+    "calibrate",
+    "sim",
+]
 
 
 @pytest.mark.parametrize("cmd", COMMANDS)
@@ -30,8 +44,13 @@ def test_parser_lists_every_command() -> None:
 def test_run_with_bad_settings_exits_2_with_a_message(tmp_path) -> None:  # type: ignore[no-untyped-def]
     p = tmp_path / "bad.toml"
     p.write_text('service = "planner"\nname = "planner"\nrate_hz = "fast"\n')
-    r = subprocess.run([sys.executable, "-m", "handover", "run", str(p)], capture_output=True,
-                       text=True, timeout=60)
+    r = subprocess.run(
+        [sys.executable, "-m", "handover", "run", str(p)],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2
     assert "rate_hz" in r.stderr and "Traceback" not in r.stderr
 

@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import msgpack
 import numpy as np
 import pytest
-from pydantic import BaseModel
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
+from pydantic import BaseModel
 
 from handover import codec
 from handover.k4abt import NUM_JOINTS
@@ -27,9 +28,11 @@ from tests.helpers import make_frame
 
 finite32 = st.floats(-9.5, 9.5, allow_nan=False, width=32)
 positions = hnp.arrays(np.float32, (NUM_JOINTS, 3), elements=finite32)
-quats = hnp.arrays(np.float64, (NUM_JOINTS, 4), elements=st.floats(-1, 1)).filter(
-    lambda q: bool(np.all(np.linalg.norm(q, axis=1) > 0.1))
-).map(lambda q: q / np.linalg.norm(q, axis=1, keepdims=True))
+quats = (
+    hnp.arrays(np.float64, (NUM_JOINTS, 4), elements=st.floats(-1, 1))
+    .filter(lambda q: bool(np.all(np.linalg.norm(q, axis=1) > 0.1)))
+    .map(lambda q: q / np.linalg.norm(q, axis=1, keepdims=True))
+)
 confidences = hnp.arrays(np.uint8, (NUM_JOINTS,), elements=st.integers(0, 3))
 u63 = st.integers(0, 2**63 - 1)
 
@@ -38,12 +41,19 @@ u63 = st.integers(0, 2**63 - 1)
 def body_frames(draw: st.DrawFn) -> BodyFrame:
     body = None
     if draw(st.booleans()):
-        body = Body(body_id=draw(st.integers(0, 2**32)), position_in_camera_m=draw(positions),
-                    orientation_in_camera_wxyz=draw(quats), confidence=draw(confidences))
+        body = Body(
+            body_id=draw(st.integers(0, 2**32)),
+            position_in_camera_m=draw(positions),
+            orientation_in_camera_wxyz=draw(quats),
+            confidence=draw(confidences),
+        )
     return BodyFrame(
         sensor_id=draw(st.from_regex(r"^[a-z][a-z0-9_]{0,31}$", fullmatch=True)),
-        seq=draw(u63), sensor_time_ns=draw(u63), host_time_ns=draw(u63),
-        bodies_in_view=draw(st.integers(0, 10)), body=body,
+        seq=draw(u63),
+        sensor_time_ns=draw(u63),
+        host_time_ns=draw(u63),
+        bodies_in_view=draw(st.integers(0, 10)),
+        body=body,
     )
 
 
@@ -70,11 +80,24 @@ def test_body_frame_round_trip(frame: BodyFrame) -> None:
 
 
 def _hands(n: int, w: list[float]) -> FusedHands:
-    h = HandEstimate(position_in_robot_m=[0.7, 0.1, 0.5], weights=w,
-                     occluded=np.zeros(n, bool), stale=np.zeros(n, bool), palm_mode="down",
-                     valid=True, covariance_m2=np.eye(3) * 1e-4)
-    return FusedHands(seq=1, stamp_ns=10, host_time_ns=11, method="kalman",
-                      sensor_ids=tuple(f"s{i}" for i in range(n)), left=h, right=h)
+    h = HandEstimate(
+        position_in_robot_m=[0.7, 0.1, 0.5],
+        weights=w,
+        occluded=np.zeros(n, bool),
+        stale=np.zeros(n, bool),
+        palm_mode="down",
+        valid=True,
+        covariance_m2=np.eye(3) * 1e-4,
+    )
+    return FusedHands(
+        seq=1,
+        stamp_ns=10,
+        host_time_ns=11,
+        method="kalman",
+        sensor_ids=tuple(f"s{i}" for i in range(n)),
+        left=h,
+        right=h,
+    )
 
 
 @given(st.integers(1, 16))
@@ -165,10 +188,8 @@ def test_rejects_bad_fields(payload: bytes, where: str) -> None:
 @settings(max_examples=500)
 @given(st.binary(max_size=2000))
 def test_random_bytes_never_escape_as_other_errors(data: bytes) -> None:
-    try:
+    with contextlib.suppress(codec.DecodeError):  # any other exception fails the test
         codec.decode(BodyFrame, data)
-    except codec.DecodeError:
-        pass
 
 
 @settings(max_examples=300, suppress_health_check=[HealthCheck.too_slow])
@@ -191,8 +212,12 @@ def test_flipped_bytes_either_decode_valid_or_raise_decode_error(data: st.DataOb
 def test_arrays_are_read_only_and_private() -> None:
     src = np.zeros((NUM_JOINTS, 3))
     f = make_frame()
-    b = Body(body_id=1, position_in_camera_m=src, orientation_in_camera_wxyz=f.body.orientation_in_camera_wxyz,  # type: ignore[union-attr]
-             confidence=np.zeros(NUM_JOINTS, np.uint8))
+    b = Body(
+        body_id=1,
+        position_in_camera_m=src,
+        orientation_in_camera_wxyz=f.body.orientation_in_camera_wxyz,  # type: ignore[union-attr]
+        confidence=np.zeros(NUM_JOINTS, np.uint8),
+    )
     src[0, 0] = 5.0
     assert b.position_in_camera_m[0, 0] == 0.0
     with pytest.raises(ValueError):
@@ -217,11 +242,21 @@ def test_arm_messages_round_trip() -> None:
     assert_same(t, codec.decode(ArmTarget, codec.encode(t)))
     from handover.msgs import ArmSideState
 
-    side = ArmSideState(pose=p, target=p, position_error_m=0.01, orientation_error_rad=0.02,
-                        gripper_closed=True)
-    s = ArmState(seq=1, stamp_ns=2, status="ok", q_rad=np.zeros(14), dq_rad_s=np.zeros(14),
-                 tau_nm=np.zeros(14), left=side, right=side, leader="left",
-                 safety_counts={"jump": 2})
+    side = ArmSideState(
+        pose=p, target=p, position_error_m=0.01, orientation_error_rad=0.02, gripper_closed=True
+    )
+    s = ArmState(
+        seq=1,
+        stamp_ns=2,
+        status="ok",
+        q_rad=np.zeros(14),
+        dq_rad_s=np.zeros(14),
+        tau_nm=np.zeros(14),
+        left=side,
+        right=side,
+        leader="left",
+        safety_counts={"jump": 2},
+    )
     assert_same(s, codec.decode(ArmState, codec.encode(s)))
 
 

@@ -39,12 +39,12 @@ def test_bad_values_and_kinds(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="heartbeat_hz"):
         load_settings(p)
     p.write_text('service = "teleporter"\nname = "x"\n')
-    with pytest.raises(ConfigError, match="must be one of .*fusion"):
+    with pytest.raises(ConfigError, match=r"must be one of .*fusion"):
         load_settings(p)
     p.write_text("not toml = = =")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_settings(p)
-    with pytest.raises(ConfigError, match="instances: .*kinect_top"):
+    with pytest.raises(ConfigError, match=r"instances: .*kinect_top"):
         load_settings("no_such_instance")
     with pytest.raises(ConfigError, match="no such settings file"):
         load_settings(tmp_path / "missing.toml")
@@ -59,7 +59,7 @@ def test_overrides_parse_toml_values() -> None:
     assert apply_overrides({"a": {"b": 1}}, ["a.c=2"]) == {"a": {"b": 1, "c": 2}}
     s, _ = load_settings("fusion", ["fusion.method=kalman", "fusion.staleness_ms=50"])
     assert s.fusion.method == "kalman" and s.fusion.staleness_ms == 50  # type: ignore[attr-defined]
-    with pytest.raises(ConfigError, match="fusion.method"):
+    with pytest.raises(ConfigError, match=r"fusion\.method"):
         load_settings("fusion", ["fusion.method=NOT VALID"])
 
 

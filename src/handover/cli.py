@@ -126,12 +126,26 @@ def cmd_replay(args: argparse.Namespace) -> int:
     stop = _stop_event()
     session = open_session(_zenoh_settings(args), stop)
     try:
-        stats = replay(session, path, rate=None if args.fast else args.rate,
-                       keys=args.keys, loop=args.loop, stop=stop)
+        stats = replay(
+            session,
+            path,
+            rate=None if args.fast else args.rate,
+            keys=args.keys,
+            loop=args.loop,
+            stop=stop,
+        )
     finally:
         session.close()
-    print(json.dumps({"published": stats.published, "skipped": stats.skipped,
-                      "loops": stats.loops, "truncated": stats.truncated}))
+    print(
+        json.dumps(
+            {
+                "published": stats.published,
+                "skipped": stats.skipped,
+                "loops": stats.loops,
+                "truncated": stats.truncated,
+            }
+        )
+    )
     return 0
 
 
@@ -142,8 +156,11 @@ def cmd_export(args: argparse.Namespace) -> int:
         print("handover export: choose an output encoding (only --json exists)", file=sys.stderr)
         return EXIT_USAGE
     stats = export_json(Path(args.file), Path(args.output))
-    print(json.dumps({"written": stats.written, "skipped": stats.skipped,
-                      "truncated_input": stats.truncated}))
+    print(
+        json.dumps(
+            {"written": stats.written, "skipped": stats.skipped, "truncated_input": stats.truncated}
+        )
+    )
     return 0
 
 
@@ -239,32 +256,51 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="handover",
         description="Robot-to-human bimanual handover with multi-sensor fusion "
-                    "(zenoh services, simulation, tools, benchmarks).",
+        "(zenoh services, simulation, tools, benchmarks).",
     )
     sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
 
-    def add(name: str, fn: Callable[[argparse.Namespace], int], help_: str,
-            zenoh: bool = True) -> argparse.ArgumentParser:
+    def add(
+        name: str, fn: Callable[[argparse.Namespace], int], help_: str, zenoh: bool = True
+    ) -> argparse.ArgumentParser:
         sp = sub.add_parser(name, help=help_, description=help_)
         sp.set_defaults(fn=fn)
         if zenoh:
             add_zenoh_args(sp)
         return sp
 
-    sp = add("router", cmd_router, "run a zenoh router in this process (default tcp/127.0.0.1:7447)")
+    sp = add(
+        "router", cmd_router, "run a zenoh router in this process (default tcp/127.0.0.1:7447)"
+    )
 
-    sp = add("run", cmd_run, "run one service from a settings file or a built-in instance name "
-             "(kinect_top, kinect_bottom, fusion, planner, arm_ctrl, world)")
-    sp.add_argument("settings", help="settings TOML file (its 'service' field picks the service) "
-                    "or built-in instance name")
-    sp.add_argument("--set", action="append", metavar="KEY=VALUE",
-                    help="override a setting, e.g. --set fusion.method=kalman (repeatable)")
+    sp = add(
+        "run",
+        cmd_run,
+        "run one service from a settings file or a built-in instance name "
+        "(kinect_top, kinect_bottom, fusion, planner, arm_ctrl, world)",
+    )
+    sp.add_argument(
+        "settings",
+        help="settings TOML file (its 'service' field picks the service) or built-in instance name",
+    )
+    sp.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a setting, e.g. --set fusion.method=kalman (repeatable)",
+    )
 
     sp = add("record", cmd_record, "record samples to an MCAP file (msgpack, chunked, indexed)")
     sp.add_argument("-o", "--output", required=True, help="output .mcap file")
-    sp.add_argument("keyexpr", nargs="?", default="handover/**", help="key expression (default handover/**)")
-    sp.add_argument("--flush-interval", type=float, default=0.5,
-                    help="seconds between chunk flushes: the most a SIGKILL can lose (default 0.5)")
+    sp.add_argument(
+        "keyexpr", nargs="?", default="handover/**", help="key expression (default handover/**)"
+    )
+    sp.add_argument(
+        "--flush-interval",
+        type=float,
+        default=0.5,
+        help="seconds between chunk flushes: the most a SIGKILL can lose (default 0.5)",
+    )
     sp.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds")
     sp.add_argument("--force", action="store_true", help="overwrite an existing file")
     sp.add_argument("--log-level", default="INFO")
@@ -274,20 +310,32 @@ def build_parser() -> argparse.ArgumentParser:
     g = sp.add_mutually_exclusive_group()
     g.add_argument("--rate", type=float, default=1.0, help="time scale (2 = twice as fast)")
     g.add_argument("--fast", action="store_true", help="as fast as possible, never dropping")
-    sp.add_argument("--keys", nargs="+", metavar="KEYEXPR", help="only these keys (zenoh * and ** allowed)")
+    sp.add_argument(
+        "--keys", nargs="+", metavar="KEYEXPR", help="only these keys (zenoh * and ** allowed)"
+    )
     sp.add_argument("--loop", action="store_true", help="start again at the end")
     sp.add_argument("--log-level", default="INFO")
 
-    sp = add("export", cmd_export, "convert a log to JSON message encoding (for Foxglove)", zenoh=False)
+    sp = add(
+        "export", cmd_export, "convert a log to JSON message encoding (for Foxglove)", zenoh=False
+    )
     sp.add_argument("file")
     sp.add_argument("--json", action="store_true", help="JSON message encoding")
     sp.add_argument("-o", "--output", required=True)
 
-    sp = add("monitor", cmd_monitor, "live view: keys, rates, ages, sizes, alive services, weights, planner")
+    sp = add(
+        "monitor",
+        cmd_monitor,
+        "live view: keys, rates, ages, sizes, alive services, weights, planner",
+    )
     sp.add_argument("keyexpr", nargs="?", default="handover/**")
     sp.add_argument("--period", type=float, default=1.0, help="refresh period in s")
-    sp.add_argument("--once", type=float, metavar="SECONDS", help="collect for SECONDS, print once, exit")
-    sp.add_argument("--no-clear", action="store_true", help="do not clear the screen between frames")
+    sp.add_argument(
+        "--once", type=float, metavar="SECONDS", help="collect for SECONDS, print once, exit"
+    )
+    sp.add_argument(
+        "--no-clear", action="store_true", help="do not clear the screen between frames"
+    )
 
     sp = add("echo", cmd_echo, "print decoded messages on a key expression as JSON lines")
     sp.add_argument("keyexpr")
@@ -296,8 +344,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     add("keys", cmd_keys, "list every key, its message and its rate", zenoh=False)
 
-    sp = add("config", cmd_config, "print the full effective settings of a service (TOML)",
-             zenoh=False)
+    sp = add(
+        "config", cmd_config, "print the full effective settings of a service (TOML)", zenoh=False
+    )
     sp.add_argument("settings", help="settings TOML file or built-in instance name")
     sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a setting")
 
@@ -309,7 +358,10 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _add_late_commands(sub: argparse._SubParsersAction, add: Callable[..., argparse.ArgumentParser]) -> None:  # type: ignore[type-arg]
+def _add_late_commands(
+    sub: argparse._SubParsersAction[argparse.ArgumentParser],
+    add: Callable[..., argparse.ArgumentParser],
+) -> None:
     """Commands defined by the simulation, calibration and benchmark modules."""
     from handover import cli_more
 

@@ -121,8 +121,14 @@ def _unpack(payload: bytes | bytearray | memoryview) -> dict[str, Any]:
             timestamp=0,
             use_list=False,
         )
-    except (ValueError, TypeError, msgpack.ExtraData, msgpack.FormatError,
-            msgpack.StackError, UnicodeDecodeError) as exc:
+    except (
+        ValueError,
+        TypeError,
+        msgpack.ExtraData,
+        msgpack.FormatError,
+        msgpack.StackError,
+        UnicodeDecodeError,
+    ) as exc:
         raise MalformedPayload(f"not msgpack: {exc}") from None
     if not isinstance(obj, dict):
         raise MalformedPayload(f"expected a msgpack map, got {type(obj).__name__}")

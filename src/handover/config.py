@@ -133,7 +133,9 @@ def load_settings(
         path = Path(src)
         if not path.suffix and not path.exists():
             valid = ", ".join(sorted(_INSTANCES)) or "(none registered)"
-            raise ConfigError(f"{src!r} is neither a settings file nor an instance; instances: {valid}")
+            raise ConfigError(
+                f"{src!r} is neither a settings file nor an instance; instances: {valid}"
+            )
         data = _read_toml(path)
         label = str(path)
     data = apply_overrides(data, overrides)
@@ -175,7 +177,11 @@ def dump_toml(data: Mapping[str, Any], _prefix: str = "") -> str:
     for k, v in tables:
         name = f"{_prefix}{k}"
         body = dump_toml(v, name + ".")
-        out += ("\n\n" if out else "") + f"[{name}]" + ("\n" + body if body and not body.startswith("[") else "\n" + body if body else "")
+        out += (
+            ("\n\n" if out else "")
+            + f"[{name}]"
+            + ("\n" + body if body and not body.startswith("[") else "\n" + body if body else "")
+        )
     return out
 
 

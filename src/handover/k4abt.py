@@ -10,11 +10,11 @@ from __future__ import annotations
 from enum import IntEnum
 
 __all__ = [
+    "HAND_JOINTS",
     "JOINT_NAMES",
     "NUM_JOINTS",
     "Confidence",
     "Joint",
-    "HAND_JOINTS",
     "joint_index",
 ]
 
@@ -78,4 +78,6 @@ def joint_index(name: str) -> int:
     try:
         return int(Joint[name.upper()])
     except KeyError:
-        raise ValueError(f"unknown joint {name!r}; valid joints: {', '.join(JOINT_NAMES)}") from None
+        raise ValueError(
+            f"unknown joint {name!r}; valid joints: {', '.join(JOINT_NAMES)}"
+        ) from None

@@ -86,43 +86,110 @@ class KeyInfo:
 
 
 KEYS: tuple[KeyInfo, ...] = (
-    KeyInfo(SENSOR_BODY, BodyFrame, "30 Hz per sensor", "kinect_<id>",
-            "Receiver's body (32 K4ABT joints, camera frame) or an empty frame."),
-    KeyInfo(FUSED_HANDS, FusedHands, "one per sensor frame (~60 Hz)", "fusion",
-            "Both hands in the robot frame, per-sensor weights, occlusion, palm mode, validity."),
-    KeyInfo(FUSION_CALIBRATION, Calibration, "queryable; put on change", "fusion",
-            "The calibration the fusion is using (zenoh get answers it)."),
-    KeyInfo(ARM_TARGET, ArmTarget, "100 Hz", "planner",
-            "Gripper pose targets, leader arm, gripper commands; silence → arm holds."),
-    KeyInfo(ARM_STATE, ArmState, "100 Hz", "arm_ctrl",
-            "Joints, gripper poses, tracking errors, safety status."),
-    KeyInfo(ARM_ESTOP, EStop, "on demand", "operator",
-            "Engage/release the arm e-stop."),
-    KeyInfo(BASE_CMD, BaseCommand, "on change, 10 Hz", "planner",
-            "Mobile base goal (approach) or stop."),
-    KeyInfo(BASE_STATE, BaseState, "50 Hz", "base (world in sim)",
-            "Mobile base pose and motion."),
-    KeyInfo(PLANNER_STATUS, PlannerStatus, "10 Hz and on change", "planner",
-            "Algorithm 1 state, leader, palm mode, handover location."),
-    KeyInfo(PLANNER_EVENTS, PlannerEvent, "on transition", "planner",
-            "Each state transition with its reason."),
-    KeyInfo(HEALTH, Health, "1 Hz per service", "every service",
-            "Counters (received, malformed, stale, overruns...), loop rate, status."),
-    KeyInfo(ALIVE, None, "liveliness token", "every service",
-            "Present while the service runs (zenoh liveliness)."),
-    KeyInfo(SIM_WORLD, WorldSnapshot, "100 Hz", "world (sim)",
-            "True body, box, arm capsules: input of simulated sensors."),
-    KeyInfo(SIM_TRUTH, SimTruth, "30 Hz", "world (sim)",
-            "Ground truth hands, mode and desired gripper positions."),
-    KeyInfo(SIM_OUTCOME, SimOutcome, "once per handover", "world (sim)",
-            "The judge's verdict: success, reason, duration."),
+    KeyInfo(
+        SENSOR_BODY,
+        BodyFrame,
+        "30 Hz per sensor",
+        "kinect_<id>",
+        "Receiver's body (32 K4ABT joints, camera frame) or an empty frame.",
+    ),
+    KeyInfo(
+        FUSED_HANDS,
+        FusedHands,
+        "one per sensor frame (~60 Hz)",
+        "fusion",
+        "Both hands in the robot frame, per-sensor weights, occlusion, palm mode, validity.",
+    ),
+    KeyInfo(
+        FUSION_CALIBRATION,
+        Calibration,
+        "queryable; put on change",
+        "fusion",
+        "The calibration the fusion is using (zenoh get answers it).",
+    ),
+    KeyInfo(
+        ARM_TARGET,
+        ArmTarget,
+        "100 Hz",
+        "planner",
+        "Gripper pose targets, leader arm, gripper commands; silence → arm holds.",
+    ),
+    KeyInfo(
+        ARM_STATE,
+        ArmState,
+        "100 Hz",
+        "arm_ctrl",
+        "Joints, gripper poses, tracking errors, safety status.",
+    ),
+    KeyInfo(ARM_ESTOP, EStop, "on demand", "operator", "Engage/release the arm e-stop."),
+    KeyInfo(
+        BASE_CMD, BaseCommand, "on change, 10 Hz", "planner", "Mobile base goal (approach) or stop."
+    ),
+    KeyInfo(BASE_STATE, BaseState, "50 Hz", "base (world in sim)", "Mobile base pose and motion."),
+    KeyInfo(
+        PLANNER_STATUS,
+        PlannerStatus,
+        "10 Hz and on change",
+        "planner",
+        "Algorithm 1 state, leader, palm mode, handover location.",
+    ),
+    KeyInfo(
+        PLANNER_EVENTS,
+        PlannerEvent,
+        "on transition",
+        "planner",
+        "Each state transition with its reason.",
+    ),
+    KeyInfo(
+        HEALTH,
+        Health,
+        "1 Hz per service",
+        "every service",
+        "Counters (received, malformed, stale, overruns...), loop rate, status.",
+    ),
+    KeyInfo(
+        ALIVE,
+        None,
+        "liveliness token",
+        "every service",
+        "Present while the service runs (zenoh liveliness).",
+    ),
+    KeyInfo(
+        SIM_WORLD,
+        WorldSnapshot,
+        "100 Hz",
+        "world (sim)",
+        "True body, box, arm capsules: input of simulated sensors.",
+    ),
+    KeyInfo(
+        SIM_TRUTH,
+        SimTruth,
+        "30 Hz",
+        "world (sim)",
+        "Ground truth hands, mode and desired gripper positions.",
+    ),
+    KeyInfo(
+        SIM_OUTCOME,
+        SimOutcome,
+        "once per handover",
+        "world (sim)",
+        "The judge's verdict: success, reason, duration.",
+    ),
 )
 
 _PLACEHOLDER = re.compile(r"\{[a-z_]+\}")
 _SEGMENT = re.compile(r"^[a-z0-9][a-z0-9_\-]{0,63}$")
 _MATCHERS: tuple[tuple[re.Pattern[str], KeyInfo], ...] = tuple(
-    (re.compile("^" + _PLACEHOLDER.sub(r"[^/]+", re.escape(k.pattern).replace(r"\{", "{")
-                                       .replace(r"\}", "}")) + "$"), k)
+    (
+        re.compile(
+            "^"
+            + _PLACEHOLDER.sub(
+                r"[^/]+", re.escape(k.pattern).replace(r"\{", "{").replace(r"\}", "}")
+            )
+            + "$"
+        ),
+        k,
+    )
     for k in KEYS
 )
 

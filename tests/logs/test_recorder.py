@@ -41,7 +41,9 @@ def _publish_paced(pub, n: int, period_s: float, jitter: np.ndarray | None = Non
     return sent
 
 
-def test_record_replay_round_trip_is_byte_identical_with_timing(bus_factory, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_record_replay_round_trip_is_byte_identical_with_timing(
+    bus_factory, tmp_path: Path
+) -> None:  # type: ignore[no-untyped-def]
     producer, rec_bus = bus_factory("producer"), bus_factory("recorder")
     out = tmp_path / "log.mcap"
     rec = Recorder(rec_bus, out, "handover/**", flush_interval_s=0.2)
@@ -63,7 +65,9 @@ def test_record_replay_round_trip_is_byte_identical_with_timing(bus_factory, tmp
     stop.set()
     th.join(10)
     report = ReadReport()
-    records = [r for r in iter_log(out, report=report) if codec.decode(BodyFrame, r.data).seq < 10_000]
+    records = [
+        r for r in iter_log(out, report=report) if codec.decode(BodyFrame, r.data).seq < 10_000
+    ]
     assert report.complete and not report.truncated
     assert [r.data for r in records] == sent
     assert all(r.schema_name == "handover.BodyFrame" for r in records)
@@ -104,11 +108,15 @@ def test_replay_rate_scales_time(bus_factory, tmp_path: Path) -> None:  # type: 
         replay(s.session, out, rate=0.0)
 
 
-def test_sigkilled_recorder_loses_at_most_one_second_and_replays(router_endpoint: str,
-                                                                  bus_factory, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_sigkilled_recorder_loses_at_most_one_second_and_replays(
+    router_endpoint: str, bus_factory, tmp_path: Path
+) -> None:  # type: ignore[no-untyped-def]
     out = tmp_path / "killed.mcap"
-    rec = ManagedProcess("record", [sys.executable, "-m", "handover", "record", "-e", router_endpoint,
-                                    "-o", str(out)], log_path=tmp_path / "rec.log")
+    rec = ManagedProcess(
+        "record",
+        [sys.executable, "-m", "handover", "record", "-e", router_endpoint, "-o", str(out)],
+        log_path=tmp_path / "rec.log",
+    )
     producer = bus_factory("producer")
     pub = producer.publisher(TOP, BodyFrame, block=True)
     # wait until the recorder is writing
@@ -147,10 +155,21 @@ def test_export_json_reads_back_with_valid_schemas(tmp_path: Path) -> None:
     from handover.msgs import FusedHands, HandEstimate
 
     src, dst = tmp_path / "a.mcap", tmp_path / "a.json.mcap"
-    h = HandEstimate(position_in_robot_m=[0.7, 0.2, 0.5], weights=[1.0, 0.2],
-                     occluded=np.array([False, True]), stale=np.array([False, False]))
-    fused = FusedHands(seq=1, stamp_ns=1, host_time_ns=2, method="weighted",
-                       sensor_ids=("top", "bottom"), left=h, right=h)
+    h = HandEstimate(
+        position_in_robot_m=[0.7, 0.2, 0.5],
+        weights=[1.0, 0.2],
+        occluded=np.array([False, True]),
+        stale=np.array([False, False]),
+    )
+    fused = FusedHands(
+        seq=1,
+        stamp_ns=1,
+        host_time_ns=2,
+        method="weighted",
+        sensor_ids=("top", "bottom"),
+        left=h,
+        right=h,
+    )
     with LogWriter(src) as w:
         w.write(TOP, codec.encode(make_frame(1)), 10, 9)
         w.write("handover/fusion/hands", codec.encode(fused), 11, 10)

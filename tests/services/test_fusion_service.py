@@ -36,13 +36,18 @@ def occlusion_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def _fusion(name: str, method: str, ep: str, tmp: Path) -> ManagedProcess:
-    return ManagedProcess(name, handover_cmd("run", "fusion", "-e", ep, "--set", f"name={name}",
-                                             "--set", f"fusion.method={method}"),
-                          log_path=tmp / f"{name}.log")
+    return ManagedProcess(
+        name,
+        handover_cmd(
+            "run", "fusion", "-e", ep, "--set", f"name={name}", "--set", f"fusion.method={method}"
+        ),
+        log_path=tmp / f"{name}.log",
+    )
 
 
 def test_every_method_runs_in_the_fusion_service_on_a_replayed_log(
-        router_endpoint: str, bus_factory, occlusion_log: Path, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    router_endpoint: str, bus_factory, occlusion_log: Path, tmp_path: Path
+) -> None:  # type: ignore[no-untyped-def]
     listener = bus_factory("listener")
     got: dict[str, list[FusedHands]] = {m: [] for m in METHODS}
 
@@ -59,7 +64,9 @@ def test_every_method_runs_in_the_fusion_service_on_a_replayed_log(
         wait_until(lambda: all(f"fusion-{m}" in alive for m in METHODS), 60, "fusion services up")
         stats = replay(bus_factory("replayer").session, occlusion_log, rate=2.0)
         assert stats.published > 400
-        wait_until(lambda: all(len(v) > 20 for v in got.values()), 20, "fused output of every method")
+        wait_until(
+            lambda: all(len(v) > 20 for v in got.values()), 20, "fused output of every method"
+        )
     finally:
         for p in procs:
             p.stop()
@@ -71,15 +78,28 @@ def test_every_method_runs_in_the_fusion_service_on_a_replayed_log(
     assert len(got["top"]) > len(got["bottom"])
 
 
-def test_service_survives_10000_malformed_payloads(router_endpoint: str, bus_factory,
-                                                   tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_service_survives_10000_malformed_payloads(
+    router_endpoint: str, bus_factory, tmp_path: Path
+) -> None:  # type: ignore[no-untyped-def]
     me = bus_factory("attacker")
     health: list[Health] = []
-    me.subscribe(key(HEALTH, service="fusion-flood"), None, mode="fifo", depth=1000, wake=False,
-                 on_sample=lambda s: health.append(codec.decode(Health, s.payload)))
+    me.subscribe(
+        key(HEALTH, service="fusion-flood"),
+        None,
+        mode="fifo",
+        depth=1000,
+        wake=False,
+        on_sample=lambda s: health.append(codec.decode(Health, s.payload)),
+    )
     hands: list[FusedHands] = []
-    me.subscribe(FUSED_HANDS, None, mode="fifo", depth=10000, wake=False,
-                 on_sample=lambda s: hands.append(codec.decode(FusedHands, s.payload)))
+    me.subscribe(
+        FUSED_HANDS,
+        None,
+        mode="fifo",
+        depth=10000,
+        wake=False,
+        on_sample=lambda s: hands.append(codec.decode(FusedHands, s.payload)),
+    )
     proc = _fusion("fusion-flood", "weighted", router_endpoint, tmp_path)
     try:
         wait_until(lambda: bool(health), 60, "fusion up")
@@ -88,9 +108,14 @@ def test_service_survives_10000_malformed_payloads(router_endpoint: str, bus_fac
         nan = np.zeros((32, 3), np.float32)
         nan[3] = np.nan
         variants = [
-            b"", b"\x00garbage", msgpack.packb([1, 2]), msgpack.packb({"schema_version": 99}),
+            b"",
+            b"\x00garbage",
+            msgpack.packb([1, 2]),
+            msgpack.packb({"schema_version": 99}),
             msgpack.packb({**good, "seq": "x"}),
-            msgpack.packb({**good, "body": {**good["body"], "position_in_camera_m": nan.tobytes()}}),
+            msgpack.packb(
+                {**good, "body": {**good["body"], "position_in_camera_m": nan.tobytes()}}
+            ),
             msgpack.packb({**good, "body": {**good["body"], "confidence": bytes([9] * 32)}}),
         ]
         for i in range(10_000):
@@ -98,6 +123,7 @@ def test_service_survives_10000_malformed_payloads(router_endpoint: str, bus_fac
         t0 = time.time_ns()
         for i in range(5):
             pub.put(make_frame(100 + i, "top", t_ns=t0 + i * 33_000_000))
+
         # Latest-sample inboxes: what the service could not look at in time is overwritten (and
         # counted); everything it looked at was rejected. Either way, all 10,000 are accounted.
         def accounted(h: Health) -> int:
@@ -117,12 +143,19 @@ def test_service_survives_10000_malformed_payloads(router_endpoint: str, bus_fac
     assert last.get("malformed_schema", 0) > 0 and last.get("malformed_version", 0) > 0
 
 
-def test_replayed_and_time_travelling_frames_are_dropped(router_endpoint: str, bus_factory,
-                                                         tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_replayed_and_time_travelling_frames_are_dropped(
+    router_endpoint: str, bus_factory, tmp_path: Path
+) -> None:  # type: ignore[no-untyped-def]
     me = bus_factory("replayer2")
     health: list[Health] = []
-    me.subscribe(key(HEALTH, service="fusion-replay"), None, mode="fifo", depth=1000, wake=False,
-                 on_sample=lambda s: health.append(codec.decode(Health, s.payload)))
+    me.subscribe(
+        key(HEALTH, service="fusion-replay"),
+        None,
+        mode="fifo",
+        depth=1000,
+        wake=False,
+        on_sample=lambda s: health.append(codec.decode(Health, s.payload)),
+    )
     proc = _fusion("fusion-replay", "weighted", router_endpoint, tmp_path)
     try:
         wait_until(lambda: bool(health), 60, "fusion up")
@@ -133,8 +166,14 @@ def test_replayed_and_time_travelling_frames_are_dropped(router_endpoint: str, b
         for f in [*frames, *frames[:5], make_frame(50, "top", t_ns=now + 10**11)]:
             pub.put(f)  # the 10 frames, 5 of them replayed, then one 100 s in the future
             pace.wait(0.03)
-        wait_until(lambda: any(h.counters.get("duplicate", 0) + h.counters.get("out_of_order", 0) >= 5
-                               and h.counters.get("future", 0) >= 1 for h in health), 15,
-                   "drops counted")
+        wait_until(
+            lambda: any(
+                h.counters.get("duplicate", 0) + h.counters.get("out_of_order", 0) >= 5
+                and h.counters.get("future", 0) >= 1
+                for h in health
+            ),
+            15,
+            "drops counted",
+        )
     finally:
         proc.stop()

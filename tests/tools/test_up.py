@@ -22,14 +22,23 @@ SEEDS = (1, 2)
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["weighted", "kalman"])
 @pytest.mark.parametrize("experiment", [1, 2, 3, 4])
-def test_handover_up_succeeds_and_agrees_with_lockstep(experiment: int, method: str,
-                                                       tmp_path: Path) -> None:
+def test_handover_up_succeeds_and_agrees_with_lockstep(
+    experiment: int, method: str, tmp_path: Path
+) -> None:
     sc = load_scenario("default")
     attempts = []
     for seed in SEEDS:
         rec = tmp_path / f"up-{seed}.mcap" if experiment == 3 else None
-        r = run_up(UpOptions(experiment=experiment, method=method, seed=seed, record=rec,
-                             log_dir=tmp_path / f"logs-{seed}", timeout_s=90))
+        r = run_up(
+            UpOptions(
+                experiment=experiment,
+                method=method,
+                seed=seed,
+                record=rec,
+                log_dir=tmp_path / f"logs-{seed}",
+                timeout_s=90,
+            )
+        )
         assert not r.died, f"services died: {r.died}"
         assert r.outcome is not None, "no outcome"
         attempts.append((seed, r.outcome.reason))
@@ -43,15 +52,24 @@ def test_handover_up_succeeds_and_agrees_with_lockstep(experiment: int, method: 
     if ls.success:
         assert ls.duration_s is not None
         # same receiver and sensor errors (same seed); real-time scheduling changes the rest
-        assert abs(o.duration_s - ls.duration_s) <= max(3.0, ls.duration_s), \
-            (o.duration_s, ls.duration_s)
+        assert abs(o.duration_s - ls.duration_s) <= max(3.0, ls.duration_s), (
+            o.duration_s,
+            ls.duration_s,
+        )
     if rec is not None:
         report = ReadReport()
         keys = {x.key for x in iter_log(rec, report=report)}
         assert report.complete
-        for k in ("handover/sensors/top/body", "handover/sensors/bottom/body",
-                  "handover/fusion/hands", "handover/arm/target", "handover/arm/state",
-                  "handover/planner/events", "handover/sim/truth", "handover/sim/outcome"):
+        for k in (
+            "handover/sensors/top/body",
+            "handover/sensors/bottom/body",
+            "handover/fusion/hands",
+            "handover/arm/target",
+            "handover/arm/state",
+            "handover/planner/events",
+            "handover/sim/truth",
+            "handover/sim/outcome",
+        ):
             assert k in keys, k
         from handover.tools.procs import ManagedProcess, free_port, handover_cmd, wait_for_port
         from handover.transport.bus import open_session

@@ -32,16 +32,30 @@ def test_typed_publish_subscribe(bus_factory) -> None:  # type: ignore[no-untype
     assert [r.msg.seq for r in got] == [1, 2, 3, 4, 5]
     assert all(r.key == TOP and r.source_ns > 0 for r in got)  # HLC timestamps kept
     with pytest.raises(TypeError, match="sends BodyFrame"):
-        pub.put(Calibration(calibration_id="x", created_ns=0, reference_sensor="top",  # type: ignore[arg-type]
-                            sensors=(SensorCalibration(sensor_id="top", position_in_robot_m=[0, 0, 0],
-                                                       orientation_in_robot_wxyz=[1, 0, 0, 0]),)))
+        pub.put(
+            Calibration(
+                calibration_id="x",
+                created_ns=0,
+                reference_sensor="top",  # type: ignore[arg-type]
+                sensors=(
+                    SensorCalibration(
+                        sensor_id="top",
+                        position_in_robot_m=[0, 0, 0],
+                        orientation_in_robot_wxyz=[1, 0, 0, 0],
+                    ),
+                ),
+            )
+        )
 
 
 def test_latest_keeps_newest_per_key_and_bounds_memory(bus_factory) -> None:  # type: ignore[no-untyped-def]
     a, b = bus_factory("a"), bus_factory("b")
     inbox = b.subscribe("handover/sensors/*/body", BodyFrame, mode="latest", depth=1)
     # blocking publishers: this test is about the inbox, not about congestion drops
-    top, bottom = a.publisher(TOP, BodyFrame, block=True), a.publisher(BOTTOM, BodyFrame, block=True)
+    top, bottom = (
+        a.publisher(TOP, BodyFrame, block=True),
+        a.publisher(BOTTOM, BodyFrame, block=True),
+    )
     # both links up first (a latest inbox keeps one per key, so sync each key separately)
     sync_link(top, inbox, "top")
     sync_link(bottom, inbox, "bottom")
@@ -76,13 +90,24 @@ def test_malformed_payloads_are_counted_and_dropped(bus_factory) -> None:  # typ
 
 def test_queryable_answers(bus_factory) -> None:  # type: ignore[no-untyped-def]
     a, b = bus_factory("a"), bus_factory("b")
-    cal = Calibration(calibration_id="c1", created_ns=1, reference_sensor="top",
-                      sensors=(SensorCalibration(sensor_id="top", position_in_robot_m=[0.1, 0, 1.0],
-                                                 orientation_in_robot_wxyz=[1, 0, 0, 0]),))
+    cal = Calibration(
+        calibration_id="c1",
+        created_ns=1,
+        reference_sensor="top",
+        sensors=(
+            SensorCalibration(
+                sensor_id="top",
+                position_in_robot_m=[0.1, 0, 1.0],
+                orientation_in_robot_wxyz=[1, 0, 0, 0],
+            ),
+        ),
+    )
     a.queryable("handover/fusion/calibration", lambda: cal)
     got: list[Calibration] = []
-    wait_until(lambda: bool(got.extend(b.get("handover/fusion/calibration", Calibration, 1.0)) or got),
-               what="reply")
+    wait_until(
+        lambda: bool(got.extend(b.get("handover/fusion/calibration", Calibration, 1.0)) or got),
+        what="reply",
+    )
     assert got[0].calibration_id == "c1"
 
 
@@ -90,7 +115,7 @@ def test_liveliness(bus_factory) -> None:  # type: ignore[no-untyped-def]
     a, b = bus_factory("svc-a"), bus_factory("observer")
     a.declare_alive()
     seen: dict[str, bool] = {}
-    b.watch_alive(lambda n, up: seen.__setitem__(n, up))
+    b.watch_alive(seen.__setitem__)
     wait_until(lambda: seen.get("svc-a") is True, what="token seen")
     assert "svc-a" in b.alive_services(1.0)
     a.close()
@@ -124,16 +149,23 @@ def test_two_processes_exchange_typed_messages(bus_factory, router_endpoint: str
     me = bus_factory("parent")
     inbox = me.subscribe("handover/sensors/child/body", BodyFrame, mode="fifo", depth=1000)
     reply = me.publisher("handover/test/reply", BodyFrame)
-    proc = subprocess.Popen([sys.executable, "-c", CHILD, router_endpoint],
-                            stdout=subprocess.PIPE, text=True, cwd=str(_repo_root()))
+    proc = subprocess.Popen(
+        [sys.executable, "-c", CHILD, router_endpoint],
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=str(_repo_root()),
+    )
     try:
         wait_until(lambda: inbox.received > 3, timeout_s=20, what="frames from the child")
         frames = inbox.take()
         assert all(r.msg.sensor_id == "child" for r in frames)
         seqs = [r.msg.seq for r in frames]
         assert seqs == sorted(seqs)
-        wait_until(lambda: (reply.put(make_frame(99, "parent")), proc.poll() is not None)[1],
-                   timeout_s=20, what="child exit")
+        wait_until(
+            lambda: (reply.put(make_frame(99, "parent")), proc.poll() is not None)[1],
+            timeout_s=20,
+            what="child exit",
+        )
         out = proc.stdout.read() if proc.stdout else ""
         assert "child got 99" in out
     finally:

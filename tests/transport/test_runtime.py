@@ -66,14 +66,18 @@ def test_systemd_notifier_sends_ready_and_watchdog(tmp_path: Path) -> None:
 
 
 def test_service_process_notifies_systemd_and_stops_on_sigterm_within_a_second(
-        router_endpoint: str, tmp_path: Path) -> None:
+    router_endpoint: str, tmp_path: Path
+) -> None:
     path = str(tmp_path / "notify.sock")
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     sock.bind(path)
     sock.settimeout(30.0)
-    p = ManagedProcess("planner", handover_cmd("run", "planner", "-e", router_endpoint),
-                       log_path=tmp_path / "planner.log",
-                       env={"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "2000000"})
+    p = ManagedProcess(
+        "planner",
+        handover_cmd("run", "planner", "-e", router_endpoint),
+        log_path=tmp_path / "planner.log",
+        env={"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "2000000"},
+    )
     try:
         msgs: list[bytes] = []
         while not any(m.startswith(b"READY=1") for m in msgs):

@@ -22,19 +22,29 @@ def make_body_frame(seed: int = 0) -> BodyFrame:
     q = rng.normal(size=(NUM_JOINTS, 4))
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     return BodyFrame(
-        sensor_id="top", seq=123456, sensor_time_ns=1_700_000_000_000_000_000,
-        host_time_ns=1_700_000_000_001_000_000, bodies_in_view=1,
-        body=Body(body_id=1, position_in_camera_m=rng.uniform(-1.5, 1.5, (NUM_JOINTS, 3)),
-                  orientation_in_camera_wxyz=q,
-                  confidence=rng.integers(0, 4, NUM_JOINTS)),
+        sensor_id="top",
+        seq=123456,
+        sensor_time_ns=1_700_000_000_000_000_000,
+        host_time_ns=1_700_000_000_001_000_000,
+        bodies_in_view=1,
+        body=Body(
+            body_id=1,
+            position_in_camera_m=rng.uniform(-1.5, 1.5, (NUM_JOINTS, 3)),
+            orientation_in_camera_wxyz=q,
+            confidence=rng.integers(0, 4, NUM_JOINTS),
+        ),
     )
 
 
 class _JsonJoint(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
     name: str
-    position: Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=3, max_length=3)]
-    orientation: Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=4, max_length=4)]
+    position: Annotated[
+        list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=3, max_length=3)
+    ]
+    orientation: Annotated[
+        list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=4, max_length=4)
+    ]
     confidence: Annotated[int, Field(ge=0, le=3)]
 
 
@@ -56,13 +66,20 @@ def _as_json_dict(f: BodyFrame) -> dict[str, Any]:
     assert f.body is not None
     b = f.body
     return {
-        "schema_version": 1, "sensor_id": f.sensor_id, "seq": f.seq,
-        "sensor_time_ns": f.sensor_time_ns, "host_time_ns": f.host_time_ns,
-        "bodies_in_view": f.bodies_in_view, "body_id": b.body_id,
+        "schema_version": 1,
+        "sensor_id": f.sensor_id,
+        "seq": f.seq,
+        "sensor_time_ns": f.sensor_time_ns,
+        "host_time_ns": f.host_time_ns,
+        "bodies_in_view": f.bodies_in_view,
+        "body_id": b.body_id,
         "joints": [
-            {"name": JOINT_NAMES[i], "position": b.position_in_camera_m[i].tolist(),
-             "orientation": b.orientation_in_camera_wxyz[i].tolist(),
-             "confidence": int(b.confidence[i])}
+            {
+                "name": JOINT_NAMES[i],
+                "position": b.position_in_camera_m[i].tolist(),
+                "orientation": b.orientation_in_camera_wxyz[i].tolist(),
+                "confidence": int(b.confidence[i]),
+            }
             for i in range(NUM_JOINTS)
         ],
     }
@@ -106,7 +123,7 @@ def run(seconds: float = 1.0, repeats: int = 5) -> dict[str, float]:
         enc_us.append(_per_call_us(lambda: codec.encode(frame), seconds / repeats / 2))
         dec_us.append(_per_call_us(lambda: codec.decode(BodyFrame, wire), seconds / repeats / 2))
     a = np.ones(96, dtype=np.float32)
-    ref_us = _per_call_us(lambda: a.max(), 0.2)
+    ref_us = _per_call_us(a.max, 0.2)
     out = {
         "codec_roundtrip_us": min(ours_us),
         "encode_us": min(enc_us),
@@ -126,13 +143,24 @@ def run(seconds: float = 1.0, repeats: int = 5) -> dict[str, float]:
 def main(seconds: float = 2.0) -> dict[str, float]:
     r = run(seconds)
     print("codec: 32-joint BodyFrame, encode + decode + validate")
-    print(f"  msgpack codec      {r['codec_roundtrip_us']:7.1f} µs  (encode {r['encode_us']:.1f}, "
-          f"decode+validate {r['decode_validate_us']:.1f})   target ≤ 20 µs")
-    print(f"  JSON list of dicts {r['json_roundtrip_us']:7.1f} µs  ({r['json_roundtrip_wire_only_us']:.1f} "
-          "without building the dicts)")
-    print(f"  speed-up           {r['speedup_vs_json']:7.1f}×  ({r['speedup_vs_json_wire_only']:.1f}× "
-          "against JSON's best case)   target ≥ 10×")
-    print(f"  size               {r['msgpack_bytes']:.0f} B vs {r['json_bytes']:.0f} B = "
-          f"{r['size_ratio']:.1f}× smaller   target ≥ 3×")
-    print(f"  machine reference: one numpy reduction on 96 floats = {r['numpy_small_reduction_us']:.2f} µs")
+    print(
+        f"  msgpack codec      {r['codec_roundtrip_us']:7.1f} µs  (encode {r['encode_us']:.1f}, "
+        f"decode+validate {r['decode_validate_us']:.1f})   target ≤ 20 µs"
+    )
+    print(
+        f"  JSON list of dicts {r['json_roundtrip_us']:7.1f} µs  "
+        f"({r['json_roundtrip_wire_only_us']:.1f} without building the dicts)"
+    )
+    print(
+        f"  speed-up           {r['speedup_vs_json']:7.1f}×  "
+        f"({r['speedup_vs_json_wire_only']:.1f}× against JSON's best case)   target ≥ 10×"
+    )
+    print(
+        f"  size               {r['msgpack_bytes']:.0f} B vs {r['json_bytes']:.0f} B = "
+        f"{r['size_ratio']:.1f}× smaller   target ≥ 3×"
+    )
+    print(
+        "  machine reference: one numpy reduction on 96 floats = "
+        f"{r['numpy_small_reduction_us']:.2f} µs"
+    )
     return r

@@ -9,6 +9,7 @@ hand is closer: the best any per-frame selection could do.
 from __future__ import annotations
 
 import time
+from typing import Literal
 
 import numpy as np
 
@@ -23,8 +24,9 @@ __all__ = ["main", "run"]
 def run(seeds: int = 5, scenario: str = "default") -> dict[str, dict[str, float]]:
     sc = load_scenario(scenario)
     methods = [*sc.sensor_ids, *BASE_METHODS]
-    acc: dict[str, dict[str, list[float]]] = {m: {"err2": [], "valid": [], "cost": []}
-                                              for m in [*methods, "oracle"]}
+    acc: dict[str, dict[str, list[float]]] = {
+        m: {"err2": [], "valid": [], "cost": []} for m in [*methods, "oracle"]
+    }
     for seed in range(seeds):
         so = simulate_scripted_occlusion(sc, seed)
         cal = build_sim_calibration(sc, np.random.default_rng(seed))
@@ -37,8 +39,10 @@ def run(seeds: int = 5, scenario: str = "default") -> dict[str, dict[str, float]
                 if o is None or ta < 1.0:  # skip the tracker's start-up
                     continue
                 i = max(int(np.searchsorted(so.truth_times_s, ta)) - 1, 0)
-                for est, truth in ((o.left, so.truth_left_in_robot_m[i]),
-                                   (o.right, so.truth_right_in_robot_m[i])):
+                for est, truth in (
+                    (o.left, so.truth_left_in_robot_m[i]),
+                    (o.right, so.truth_right_in_robot_m[i]),
+                ):
                     acc[m]["err2"].append(float(np.sum((est.position_in_robot_m - truth) ** 2)))
                     acc[m]["valid"].append(float(est.valid))
         # oracle: per frame, the sensor whose (calibrated) hand is nearer the truth
@@ -47,12 +51,17 @@ def run(seeds: int = 5, scenario: str = "default") -> dict[str, dict[str, float]
             if eng.on_frame(f, int(ta * 1e9)) is None or ta < 1.0:
                 continue
             i = max(int(np.searchsorted(so.truth_times_s, ta)) - 1, 0)
-            for side, truth in (("left", so.truth_left_in_robot_m[i]),
-                                ("right", so.truth_right_in_robot_m[i])):
-                cands = [fr.views[side].position_in_robot_m for fr in eng._fronts  # noqa: SLF001
-                         if fr.views[side].position_in_robot_m is not None]
+            pairs: tuple[tuple[Literal["left", "right"], np.ndarray], ...] = (
+                ("left", so.truth_left_in_robot_m[i]),
+                ("right", so.truth_right_in_robot_m[i]),
+            )
+            for side, truth in pairs:
+                views = eng.sensor_views(side).values()
+                cands = [v.position_in_robot_m for v in views if v.position_in_robot_m is not None]
                 if cands:
-                    acc["oracle"]["err2"].append(min(float(np.sum((c - truth) ** 2)) for c in cands))
+                    acc["oracle"]["err2"].append(
+                        min(float(np.sum((c - truth) ** 2)) for c in cands)
+                    )
                     acc["oracle"]["valid"].append(1.0)
     out: dict[str, dict[str, float]] = {}
     for m, a in acc.items():
@@ -72,6 +81,8 @@ def main(seeds: int = 5) -> dict[str, dict[str, float]]:
     print(f"fusion on a scripted occlusion of the bottom sensor ({seeds} seeds, both hands)")
     print(f"{'method':10} {'RMSE cm':>8} {'RMSE while valid':>17} {'valid %':>8} {'µs/frame':>9}")
     for m, x in r.items():
-        print(f"{m:10} {x['rmse_cm']:8.2f} {x['rmse_valid_cm']:17.2f} {x['valid_pct']:8.0f} "
-              f"{x['cost_us_per_frame']:9.0f}")
+        print(
+            f"{m:10} {x['rmse_cm']:8.2f} {x['rmse_valid_cm']:17.2f} {x['valid_pct']:8.0f} "
+            f"{x['cost_us_per_frame']:9.0f}"
+        )
     return r

@@ -54,8 +54,10 @@ def run(rate_hz: float = 30.0, n: int = 600, payload_bytes: int = 1100) -> dict[
         out = Path(td) / "lat.json"
         with ManagedProcess("router", [sys.executable, "-m", "handover", "router", "-l", ep]):
             wait_for_port("127.0.0.1", port)
-            with ManagedProcess("sub", [sys.executable, "-m", "handover.bench.hop_bench", "child",
-                                        ep, str(n), str(out)]) as child:
+            with ManagedProcess(
+                "sub",
+                [sys.executable, "-m", "handover.bench.hop_bench", "child", ep, str(n), str(out)],
+            ) as child:
                 s = open_session(ZenohSettings(connect=(ep,)))
                 ready = threading.Event()
                 s.declare_subscriber(_KEY + "/ready", lambda _s: ready.set())
@@ -77,17 +79,22 @@ def run(rate_hz: float = 30.0, n: int = 600, payload_bytes: int = 1100) -> dict[
                 s.close()
         lat = np.array(json.loads(out.read_text()), dtype=float) / 1e6
     return {
-        "n": float(len(lat)), "rate_hz": rate_hz,
-        "p50_ms": float(np.percentile(lat, 50)), "p99_ms": float(np.percentile(lat, 99)),
-        "max_ms": float(lat.max()), "lost": float(n - len(lat)),
+        "n": float(len(lat)),
+        "rate_hz": rate_hz,
+        "p50_ms": float(np.percentile(lat, 50)),
+        "p99_ms": float(np.percentile(lat, 99)),
+        "max_ms": float(lat.max()),
+        "lost": float(n - len(lat)),
     }
 
 
 def main(rate_hz: float = 30.0, n: int = 600) -> dict[str, float]:
     r = run(rate_hz, n)
-    print(f"zenoh hop (client → router → client, separate processes, {r['rate_hz']:.0f} Hz, "
-          f"{r['n']:.0f} samples of 1.1 kB): p50 {r['p50_ms']:.3f} ms  p99 {r['p99_ms']:.3f} ms  "
-          f"max {r['max_ms']:.3f} ms  lost {r['lost']:.0f}")
+    print(
+        f"zenoh hop (client → router → client, separate processes, {r['rate_hz']:.0f} Hz, "
+        f"{r['n']:.0f} samples of 1.1 kB): p50 {r['p50_ms']:.3f} ms  p99 {r['p99_ms']:.3f} ms  "
+        f"max {r['max_ms']:.3f} ms  lost {r['lost']:.0f}"
+    )
     return r
 
 

@@ -44,11 +44,17 @@ threading.Event().wait()
 
 def _percentiles(x: list[float]) -> dict[str, float]:
     a = np.array(x) if x else np.array([np.nan])
-    return {"p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)),
-            "max_ms": float(np.max(a)), "n": float(len(x))}
+    return {
+        "p50_ms": float(np.percentile(a, 50)),
+        "p99_ms": float(np.percentile(a, 99)),
+        "max_ms": float(np.max(a)),
+        "n": float(len(x)),
+    }
 
 
-def run(seconds: float = 10.0, rates_hz: tuple[float, ...] = (30.0, 60.0)) -> dict[str, dict[str, float]]:
+def run(
+    seconds: float = 10.0, rates_hz: tuple[float, ...] = (30.0, 60.0)
+) -> dict[str, dict[str, float]]:
     sc = load_scenario("default")
     frames = [f for _, f in simulate_scripted_occlusion(sc, 0, duration_s=seconds).frames]
     by_sensor = {sid: [f for f in frames if f.sensor_id == sid] for sid in sc.sensor_ids}
@@ -57,16 +63,26 @@ def run(seconds: float = 10.0, rates_hz: tuple[float, ...] = (30.0, 60.0)) -> di
     results: dict[str, dict[str, float]] = {}
     with tempfile.TemporaryDirectory() as td:
         logs = Path(td)
-        procs = [ManagedProcess("router", handover_cmd("router", "-l", ep), log_path=logs / "router.log")]
+        procs = [
+            ManagedProcess("router", handover_cmd("router", "-l", ep), log_path=logs / "router.log")
+        ]
         try:
             wait_for_port("127.0.0.1", port)
             for name in ("fusion", "planner", "arm_ctrl"):
-                procs.append(ManagedProcess(name, handover_cmd("run", name, "-e", ep),
-                                            log_path=logs / f"{name}.log"))
+                procs.append(
+                    ManagedProcess(
+                        name, handover_cmd("run", name, "-e", ep), log_path=logs / f"{name}.log"
+                    )
+                )
             # baseline in the same run: the same three hops through two relay processes
             for a, b in (("bench/relay/0", "bench/relay/1"), ("bench/relay/1", "bench/relay/2")):
-                procs.append(ManagedProcess("relay", [sys.executable, "-c", _RELAY, ep, a, b],
-                                            log_path=logs / "relay.log"))
+                procs.append(
+                    ManagedProcess(
+                        "relay",
+                        [sys.executable, "-c", _RELAY, ep, a, b],
+                        log_path=logs / "relay.log",
+                    )
+                )
             s = open_session(ZenohSettings(connect=(ep,)))
             fused_lat: list[float] = []
             target_lat: list[float] = []
@@ -105,8 +121,10 @@ def run(seconds: float = 10.0, rates_hz: tuple[float, ...] = (30.0, 60.0)) -> di
             relay_pub = s.declare_publisher("bench/relay/0", express=True)
             s.declare_subscriber(FUSED_HANDS, on_hands)
             s.declare_subscriber(ARM_TARGET, on_target)
-            pubs = {sid: s.declare_publisher(key(SENSOR_BODY, sensor_id=sid), express=True)
-                    for sid in sc.sensor_ids}
+            pubs = {
+                sid: s.declare_publisher(key(SENSOR_BODY, sensor_id=sid), express=True)
+                for sid in sc.sensor_ids
+            }
             # wait until the services are up: the first targets arrive
             alive = threading.Event()
             s.declare_subscriber(ARM_TARGET, lambda _s: alive.set())
@@ -131,8 +149,11 @@ def run(seconds: float = 10.0, rates_hz: tuple[float, ...] = (30.0, 60.0)) -> di
                         seq += 1
                         f = fs[k % len(fs)]
                         now = time.time_ns()
-                        payload = codec.encode(f.model_copy(update={
-                            "seq": seq, "host_time_ns": now, "sensor_time_ns": now}))
+                        payload = codec.encode(
+                            f.model_copy(
+                                update={"seq": seq, "host_time_ns": now, "sensor_time_ns": now}
+                            )
+                        )
                         pubs[sid].put(payload)
                         if i == 0:  # the baseline rides along at one sensor's rate
                             relay_pub.put(time.time_ns().to_bytes(8, "little") + payload[8:])
@@ -143,7 +164,7 @@ def run(seconds: float = 10.0, rates_hz: tuple[float, ...] = (30.0, 60.0)) -> di
                 with lock:
                     tl = list(target_lat)
                     fl = list(fused_lat)
-                first, last = tl[: marks[0]], tl[marks[1]:]
+                first, last = tl[: marks[0]], tl[marks[1] :]
                 with lock:
                     rl = list(relay_lat)
                 results[f"{rate:g}Hz zenoh 3 hops (relays)"] = _percentiles(rl)
@@ -162,13 +183,24 @@ def main(seconds: float = 10.0) -> dict[str, dict[str, float]]:
     r = run(seconds)
     print("pipeline latency (separate processes on loopback: router, fusion, planner, arm_ctrl)")
     for k, v in r.items():
-        print(f"  {k:34} p50 {v['p50_ms']:6.2f} ms   p99 {v['p99_ms']:6.2f} ms   max {v['max_ms']:7.2f} ms"
-              f"   n={v['n']:.0f}")
+        print(
+            f"  {k:34} p50 {v['p50_ms']:6.2f} ms   p99 {v['p99_ms']:6.2f} ms   "
+            f"max {v['max_ms']:7.2f} ms"
+            f"   n={v['n']:.0f}"
+        )
     for rate in ("30Hz", "60Hz"):
         if f"{rate} sensor→target" in r:
-            added = r[f"{rate} sensor→target"]["p99_ms"] - r[f"{rate} zenoh 3 hops (relays)"]["p99_ms"]
-            print(f"  {rate}: added by fusion + planner over the bare 3-hop transport: p99 {added:.2f} ms")
-    print("  target: added p99 ≤ 5 ms at 30 Hz per sensor; at 2× the last third no worse than the first")
+            added = (
+                r[f"{rate} sensor→target"]["p99_ms"] - r[f"{rate} zenoh 3 hops (relays)"]["p99_ms"]
+            )
+            print(
+                f"  {rate}: added by fusion + planner over the bare 3-hop transport: "
+                f"p99 {added:.2f} ms"
+            )
+    print(
+        "  target: added p99 ≤ 5 ms at 30 Hz per sensor; "
+        "at 2× the last third no worse than the first"
+    )
     return r
 
 

@@ -21,7 +21,8 @@ from handover import codec
 from handover.bench.codec_bench import make_body_frame
 ep, n, rate = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
 s = open_session(ZenohSettings(connect=(ep,)))
-pub = s.declare_publisher("handover/sensors/top/body", congestion_control=zenoh.CongestionControl.BLOCK)
+pub = s.declare_publisher("handover/sensors/top/body",
+                          congestion_control=zenoh.CongestionControl.BLOCK)
 payload = codec.encode(make_body_frame())
 time.sleep(1.0)
 t0 = time.monotonic()
@@ -47,12 +48,25 @@ def run(n: int = 100_000, rate: float = 25_000.0) -> dict[str, float]:
         flood_log = Path(td) / "flood.log"
         with ManagedProcess("router", [sys.executable, "-m", "handover", "router", "-l", ep]):
             wait_for_port("127.0.0.1", port)
-            rec = ManagedProcess("record", [sys.executable, "-m", "handover", "record", "-e", ep,
-                                            "-o", str(out), "handover/**"],
-                                 log_path=Path(td) / "rec.log")
+            rec = ManagedProcess(
+                "record",
+                [
+                    sys.executable,
+                    "-m",
+                    "handover",
+                    "record",
+                    "-e",
+                    ep,
+                    "-o",
+                    str(out),
+                    "handover/**",
+                ],
+                log_path=Path(td) / "rec.log",
+            )
             time.sleep(1.5)
-            flood = ManagedProcess("flood", [sys.executable, "-c", _FLOOD, ep, str(n), str(rate)],
-                                   log_path=flood_log)
+            flood = ManagedProcess(
+                "flood", [sys.executable, "-c", _FLOOD, ep, str(n), str(rate)], log_path=flood_log
+            )
             flood.proc.wait(300)
             time.sleep(1.0)
             rec.stop()
@@ -62,7 +76,9 @@ def run(n: int = 100_000, rate: float = 25_000.0) -> dict[str, float]:
     got = len(times)
     span = (times[-1] - times[0]) / 1e9 if got > 1 else float("nan")
     return {
-        "sent": float(sent["sent"]), "written": float(got), "lost": float(sent["sent"] - got),
+        "sent": float(sent["sent"]),
+        "written": float(got),
+        "lost": float(sent["sent"] - got),
         "publish_rate_msg_s": sent["sent"] / sent["seconds"],
         "recorded_rate_msg_s": got / span if span else float("nan"),
         "file_complete": float(report.complete),
@@ -71,7 +87,10 @@ def run(n: int = 100_000, rate: float = 25_000.0) -> dict[str, float]:
 
 def main(n: int = 100_000, rate: float = 25_000.0) -> dict[str, float]:
     r = run(n, rate)
-    print(f"recorder: {r['sent']:.0f} BodyFrames (1.1 kB) offered at {r['publish_rate_msg_s']:.0f} msg/s, "
-          f"written {r['written']:.0f} at {r['recorded_rate_msg_s']:.0f} msg/s, lost {r['lost']:.0f} "
-          "(target ≥ 20,000 msg/s, zero loss)")
+    print(
+        f"recorder: {r['sent']:.0f} BodyFrames (1.1 kB) offered at "
+        f"{r['publish_rate_msg_s']:.0f} msg/s, "
+        f"written {r['written']:.0f} at {r['recorded_rate_msg_s']:.0f} msg/s, lost {r['lost']:.0f} "
+        "(target ≥ 20,000 msg/s, zero loss)"
+    )
     return r

@@ -25,8 +25,9 @@ def export_json(src: Path, dst: Path) -> ExportStats:
         raise ValueError("export needs a different output file than its input")
     stats = ExportStats()
     report = ReadReport()
-    with LogWriter(dst, message_encoding=MESSAGE_ENCODING_JSON,
-                   metadata={"exported_from": str(src)}) as out:
+    with LogWriter(
+        dst, message_encoding=MESSAGE_ENCODING_JSON, metadata={"exported_from": str(src)}
+    ) as out:
         for rec in iter_log(src, report=report):
             try:
                 msg = decode_payload(rec.schema_name, rec.message_encoding, rec.data)

@@ -15,7 +15,8 @@ from pathlib import Path
 from typing import IO, Any
 
 from mcap.exceptions import McapError
-from mcap.records import Channel, Message as McapMessage, Schema
+from mcap.records import Channel, Schema
+from mcap.records import Message as McapMessage
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
@@ -71,8 +72,9 @@ class LogWriter:
         self._last_flush = time.monotonic()
         self.messages = 0
         self._closed = False
-        self._writer.add_metadata(METADATA_RECORDING, {"started_ns": str(time.time_ns()),
-                                                        **(metadata or {})})
+        self._writer.add_metadata(
+            METADATA_RECORDING, {"started_ns": str(time.time_ns()), **(metadata or {})}
+        )
         self.flush()
 
     def _schema_id(self, cls: type[Message] | None) -> int:
@@ -81,7 +83,8 @@ class LogWriter:
         sid = self._schemas.get(cls.schema_name)
         if sid is None:
             sid = self._writer.register_schema(
-                name=cls.schema_name, encoding=SCHEMA_ENCODING_JSONSCHEMA,
+                name=cls.schema_name,
+                encoding=SCHEMA_ENCODING_JSONSCHEMA,
                 data=json_schema_bytes(cls),
             )
             self._schemas[cls.schema_name] = sid
@@ -93,7 +96,9 @@ class LogWriter:
             info = key_info_for(key)
             cls = info.message if info is not None else None
             cid = self._writer.register_channel(
-                topic=key, message_encoding=self._encoding, schema_id=self._schema_id(cls),
+                topic=key,
+                message_encoding=self._encoding,
+                schema_id=self._schema_id(cls),
                 metadata={"rate": info.rate} if info else {},
             )
             self._channels[key] = cid
@@ -103,9 +108,13 @@ class LogWriter:
     def write(self, key: str, data: bytes, log_ns: int, publish_ns: int) -> None:
         cid = self.channel_for(key)
         self._seq[cid] += 1
-        self._writer.add_message(channel_id=cid, log_time=log_ns,
-                                 publish_time=publish_ns or log_ns, data=data,
-                                 sequence=self._seq[cid] & 0xFFFFFFFF)
+        self._writer.add_message(
+            channel_id=cid,
+            log_time=log_ns,
+            publish_time=publish_ns or log_ns,
+            data=data,
+            sequence=self._seq[cid] & 0xFFFFFFFF,
+        )
         self.messages += 1
 
     def maybe_flush(self) -> bool:
@@ -166,8 +175,12 @@ def iter_log(
                 # A SIGKILLed writer leaves a torn chunk and no footer: keep what is whole.
                 rep.truncated = True
                 rep.error = f"{type(exc).__name__}: {exc}"
-                log.info("%s: log ends without a footer after %d messages (%s)",
-                         path, rep.messages, rep.error)
+                log.info(
+                    "%s: log ends without a footer after %d messages (%s)",
+                    path,
+                    rep.messages,
+                    rep.error,
+                )
                 return
             if isinstance(rec, Schema):
                 schemas[rec.id] = rec
@@ -182,8 +195,11 @@ def iter_log(
                 sch = schemas.get(ch.schema_id)
                 rep.messages += 1
                 yield LogRecord(
-                    key=ch.topic, data=rec.data, log_ns=rec.log_time,
-                    publish_ns=rec.publish_time, sequence=rec.sequence,
+                    key=ch.topic,
+                    data=rec.data,
+                    log_ns=rec.log_time,
+                    publish_ns=rec.publish_time,
+                    sequence=rec.sequence,
                     schema_name=sch.name if sch is not None else "",
                     message_encoding=ch.message_encoding,
                 )

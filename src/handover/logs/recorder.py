@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from handover.logs.mcap_io import LogWriter
+from handover.msgs import Message
 from handover.transport.bus import Bus, Inbox
 
 __all__ = ["Recorder", "RecorderStats"]
@@ -42,12 +43,14 @@ class Recorder:
         self.stats = RecorderStats()
         self._wake = threading.Event()
         self._writer = LogWriter(
-            path, flush_interval_s=flush_interval_s,
+            path,
+            flush_interval_s=flush_interval_s,
             metadata={"keyexpr": keyexpr, "host": socket.gethostname()},
         )
         self._bus = bus
-        self._inbox: Inbox[object] = bus.subscribe(keyexpr, None, mode="fifo", depth=max_queue,
-                                                   wake=False)
+        self._inbox: Inbox[Message] = bus.subscribe(
+            keyexpr, None, mode="fifo", depth=max_queue, wake=False
+        )
         # The inbox wakes the bus's shared event; the recorder has its own loop, so poll often.
 
     def drain(self) -> int:
@@ -77,5 +80,9 @@ class Recorder:
                 time.sleep(0.01)
         self.drain()
         self._writer.close()
-        log.info("recorder: %d messages written to %s (%d dropped)",
-                 self.stats.written, self.path, self.stats.dropped)
+        log.info(
+            "recorder: %d messages written to %s (%d dropped)",
+            self.stats.written,
+            self.path,
+            self.stats.dropped,
+        )

@@ -60,5 +60,7 @@ def decode_payload(schema_name: str, encoding: str, data: bytes) -> Message:
     try:
         dec = DECODERS[encoding]
     except KeyError:
-        raise KeyError(f"no decoder for encoding {encoding!r}; known: {', '.join(DECODERS)}") from None
+        raise KeyError(
+            f"no decoder for encoding {encoding!r}; known: {', '.join(DECODERS)}"
+        ) from None
     return dec(cls, data)

@@ -64,7 +64,8 @@ def replay(
                 pub = pubs.get(rec.key)
                 if pub is None:
                     pub = pubs[rec.key] = session.declare_publisher(
-                        rec.key, congestion_control=congestion, express=True)
+                        rec.key, congestion_control=congestion, express=True
+                    )
                 pub.put(rec.data)
                 stats.published += 1
             stats.truncated = stats.truncated or report.truncated

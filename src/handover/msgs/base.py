@@ -21,12 +21,12 @@ __all__ = [
     "ArraySpec",
     "Message",
     "NonNegInt",
+    "Quat",
     "SensorId",
     "ServiceName",
     "Side",
     "TimeNs",
     "Vec3",
-    "Quat",
     "array_field",
 ]
 
@@ -123,8 +123,10 @@ class ArraySpec:
                 raise self._fail(f"expected booleans, got {src.dtype}")
         elif src.dtype.kind not in "biuf":
             raise self._fail(f"expected numbers, got {src.dtype}")
-        if dt.kind in "iu" and src.dtype.kind == "f" and (
-            not np.isfinite(src).all() or np.any(src != np.round(src))
+        if (
+            dt.kind in "iu"
+            and src.dtype.kind == "f"
+            and (not np.isfinite(src).all() or np.any(src != np.round(src)))
         ):
             raise self._fail("expected integers")
         if dt.kind in "iu" and src.size:
@@ -136,9 +138,9 @@ class ArraySpec:
         ):
             raise self._fail(f"expected shape {self.shape}, got {src.shape}")
         arr = np.array(src, dtype=dt)  # a private copy the caller cannot mutate
-        if dt.kind in "bu" and dt.itemsize == 1 and self.hi is not None and arr.size:
-            if int(arr.max()) > self.hi:
-                raise self._fail(f"value above {self.hi}")
+        small_int = dt.kind in "bu" and dt.itemsize == 1
+        if small_int and self.hi is not None and arr.size and int(arr.max()) > self.hi:
+            raise self._fail(f"value above {self.hi}")
         arr.flags.writeable = False
         return arr
 
@@ -164,7 +166,9 @@ class ArraySpec:
         if self.unit_rows:
             # Row norms by one square and one matmul (cheaper than einsum for tiny arrays), then
             # the sum of squared deviations bounds every row's deviation in one reduction.
-            dev = np.square(arr, dtype=np.float64) @ np.ones(arr.shape[-1]) - 1.0  # f64: no overflow
+            dev = (
+                np.square(arr, dtype=np.float64) @ np.ones(arr.shape[-1]) - 1.0
+            )  # f64: no overflow
             if not float(np.dot(dev, dev) if dev.ndim else dev * dev) <= (2 * self.unit_tol) ** 2:
                 raise self._fail("rows must be unit quaternions/vectors (or NaN found)")
         return arr
@@ -243,7 +247,7 @@ class Message(BaseModel):
     #: The ArraySpec of each array field.
     array_specs: ClassVar[dict[str, ArraySpec]] = {}
 
-    schema_version: Literal[1] = SCHEMA_VERSION
+    schema_version: Literal[1] = 1  # SCHEMA_VERSION
 
     @classmethod
     def __pydantic_init_subclass__(cls, **kwargs: Any) -> None:
@@ -266,7 +270,6 @@ class Message(BaseModel):
         if not cls.schema_name:
             cls.schema_name = f"handover.{cls.__name__}"
 
-
     @classmethod
     def trusted(cls, **fields: Any) -> Self:
         """Build without validation, for values our own code computed in a hot loop (the
@@ -278,7 +281,7 @@ class Message(BaseModel):
                 a = np.array(v, dtype=spec.np_dtype)  # a private copy
                 a.flags.writeable = False
                 fields[name] = a
-        return cls.model_construct(**fields)
+        return cls.model_construct(**fields)  # type: ignore[return-value]
 
 
 def _mentions_message(annotation: Any) -> bool:
@@ -295,5 +298,3 @@ def _optional_array_spec(annotation: Any) -> ArraySpec | None:
             if isinstance(m, ArraySpec):
                 return m
     return None
-
-

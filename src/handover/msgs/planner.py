@@ -12,7 +12,14 @@ from handover.msgs.hands import PalmMode
 __all__ = ["PlannerEvent", "PlannerState", "PlannerStatus"]
 
 PlannerState = Literal[
-    "initialise", "pick_up", "approach", "track", "return_to_base", "deliver", "release", "done",
+    "initialise",
+    "pick_up",
+    "approach",
+    "track",
+    "return_to_base",
+    "deliver",
+    "release",
+    "done",
     "aborted",
 ]
 

@@ -463,9 +463,10 @@ class BodyTrack:
             self.positions_in_camera_m, np.float64, (n, NUM_JOINTS, 3), "positions_in_camera_m"
         )
         conf_raw = np.asarray(self.confidence)
-        if conf_raw.dtype.kind not in "iu" or (conf_raw.size and not (
-            conf_raw.min() >= Confidence.NONE and conf_raw.max() <= Confidence.HIGH
-        )):
+        if conf_raw.dtype.kind not in "iu" or (
+            conf_raw.size
+            and not (conf_raw.min() >= Confidence.NONE and conf_raw.max() <= Confidence.HIGH)
+        ):
             raise ValueError("confidence: expected integer K4ABT levels 0 (NONE) to 3 (HIGH)")
         conf = _frozen_array(conf_raw, np.uint8, (n, NUM_JOINTS), "confidence")
         bad_pos = (conf > Confidence.NONE) & ~np.isfinite(pos).all(axis=2)
@@ -664,8 +665,9 @@ def solve_sensor_to_sensor(
         fit, pairs = fit_at(offset)
         step_ns = _offset_correction_ns(fit, pairs, velocities)
         # Stay where the coarse search put us: the linearisation holds within a grid cell.
-        new = min(max(round(offset - step_ns), coarse - time_offset_step_ns),
-                  coarse + time_offset_step_ns)
+        new = min(
+            max(round(offset - step_ns), coarse - time_offset_step_ns), coarse + time_offset_step_ns
+        )
         new = min(max(new, lo), hi)
         if abs(new - offset) < _POLISH_TOL_NS:
             offset = new
@@ -724,9 +726,7 @@ def _offset_correction_ns(
     return float(np.sum(w * np.sum(r * v, axis=1))) / den * 1e9
 
 
-def _search_time_offset(
-    cost_at: Callable[[int], float], lo: int, hi: int, step_ns: int
-) -> int:
+def _search_time_offset(cost_at: Callable[[int], float], lo: int, hi: int, step_ns: int) -> int:
     def cost(offset_ns: float) -> float:
         try:
             return cost_at(round(offset_ns))

@@ -24,8 +24,8 @@ __all__ = [
     "HandConfidenceState",
     "collect_jerks",
     "compute_weight",
-    "third_derivative",
     "suggest_alpha",
+    "third_derivative",
     "update_hand_confidence",
 ]
 
@@ -38,13 +38,16 @@ class ConfidenceParams(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     alpha_m_s3: float = Field(
-        default=3000.0, gt=0.0,
+        default=3000.0,
+        gt=0.0,
         description="jerk norm (m/s³) at which the weight reaches 0; see README 'choosing α'",
     )
     smoothing: float = Field(
-        default=0.0, ge=0.0, lt=1.0,
+        default=0.0,
+        ge=0.0,
+        lt=1.0,
         description="exponential smoothing factor applied to positions before differentiation "
-                    "(0 = none, as in the paper)",
+        "(0 = none, as in the paper)",
     )
     #: Positions closer than this to the previous one count as 'identical' (the SDK repeats
     #: bit-identical values; a tolerance also catches a float32 round trip).
@@ -74,7 +77,9 @@ class HandConfidenceState:
         self.last_raw = None
 
 
-def third_derivative(times_s: NDArray[np.float64], values: NDArray[np.float64]) -> NDArray[np.float64]:
+def third_derivative(
+    times_s: NDArray[np.float64], values: NDArray[np.float64]
+) -> NDArray[np.float64]:
     """3! × third divided difference over four samples (rows of ``values``)."""
     t = times_s
     d1 = [(values[i + 1] - values[i]) / (t[i + 1] - t[i]) for i in range(3)]
@@ -126,8 +131,9 @@ def update_hand_confidence(
     return HandConfidence(compute_weight(jerk, False, params.alpha_m_s3), False, jerk)
 
 
-def collect_jerks(times_s: NDArray[np.float64], positions_m: NDArray[np.float64],
-                  params: ConfidenceParams) -> NDArray[np.float64]:
+def collect_jerks(
+    times_s: NDArray[np.float64], positions_m: NDArray[np.float64], params: ConfidenceParams
+) -> NDArray[np.float64]:
     """Jerk norms the eq. 3 estimator sees along one clean track (NaN rows: no hand)."""
     state = HandConfidenceState()
     probe = params.model_copy(update={"alpha_m_s3": 1e12})
@@ -139,8 +145,9 @@ def collect_jerks(times_s: NDArray[np.float64], positions_m: NDArray[np.float64]
     return np.array(out)
 
 
-def suggest_alpha(jerks_m_s3: NDArray[np.float64], quantile: float = 0.99,
-                  threshold: float = 0.5) -> float:
+def suggest_alpha(
+    jerks_m_s3: NDArray[np.float64], quantile: float = 0.99, threshold: float = 0.5
+) -> float:
     """α such that a clean frame's weight stays above ``threshold`` with probability
     ``quantile``: w = 1 − j/α > threshold ⇔ α > j / (1 − threshold)."""
     if jerks_m_s3.size < 30:

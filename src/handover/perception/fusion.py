@@ -63,8 +63,11 @@ def valid_methods(sensor_ids: tuple[str, ...]) -> tuple[str, ...]:
 class FusionParams(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    method: str = Field(default="weighted", pattern=r"^[a-z][a-z0-9_]{0,31}$",
-                        description="a sensor id, 'average', 'weighted' or 'kalman'")
+    method: str = Field(
+        default="weighted",
+        pattern=r"^[a-z][a-z0-9_]{0,31}$",
+        description="a sensor id, 'average', 'weighted' or 'kalman'",
+    )
     staleness_ms: float = Field(default=100.0, gt=0.0)
     validity_threshold: float = Field(default=0.5, ge=0.0, lt=1.0)
     #: Frames stamped further than this in the future (receive clock) are rejected.
@@ -101,17 +104,20 @@ class _SensorFront:
     last_stamp_ns: int | None = None
     last_recv_ns: int | None = None
     conf: dict[Side, HandConfidenceState] = field(
-        default_factory=lambda: {"left": HandConfidenceState(), "right": HandConfidenceState()})
+        default_factory=lambda: {"left": HandConfidenceState(), "right": HandConfidenceState()}
+    )
     views: dict[Side, SensorView] = field(
-        default_factory=lambda: {"left": SensorView(), "right": SensorView()})
+        default_factory=lambda: {"left": SensorView(), "right": SensorView()}
+    )
 
 
 class _Method(ABC):
     name: str
 
     @abstractmethod
-    def fuse(self, side: Side, t_s: float, views: list[SensorView], threshold: float
-             ) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None, bool]:
+    def fuse(
+        self, side: Side, t_s: float, views: list[SensorView], threshold: float
+    ) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None, bool]:
         """``(position or None, covariance or None, valid)``."""
 
 
@@ -125,8 +131,9 @@ class _Single(_Method):
         self.name = name
         self._last: dict[Side, NDArray[np.float64]] = {}
 
-    def fuse(self, side: Side, t_s: float, views: list[SensorView], threshold: float
-             ) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None, bool]:
+    def fuse(
+        self, side: Side, t_s: float, views: list[SensorView], threshold: float
+    ) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None, bool]:
         v = views[self.index]
         if v.weight > 0.0 and v.position_in_robot_m is not None:
             self._last[side] = v.position_in_robot_m
@@ -136,8 +143,9 @@ class _Single(_Method):
 class _Average(_Method):
     name = "average"
 
-    def fuse(self, side: Side, t_s: float, views: list[SensorView], threshold: float
-             ) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None, bool]:
+    def fuse(
+        self, side: Side, t_s: float, views: list[SensorView], threshold: float
+    ) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None, bool]:
         ps = [v.position_in_robot_m for v in views if v.position_in_robot_m is not None]
         if not ps:
             return None, None, False
@@ -150,8 +158,9 @@ class _Weighted(_Method):
     def __init__(self) -> None:
         self._last: dict[Side, NDArray[np.float64]] = {}
 
-    def fuse(self, side: Side, t_s: float, views: list[SensorView], threshold: float
-             ) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None, bool]:
+    def fuse(
+        self, side: Side, t_s: float, views: list[SensorView], threshold: float
+    ) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None, bool]:
         total = 0.0
         acc = np.zeros(3)
         for v in views:
@@ -169,10 +178,14 @@ class _Kalman(_Method):
 
     def __init__(self, params: KalmanParams) -> None:
         self.params = params
-        self.filters: dict[Side, HandKalman] = {"left": HandKalman(params), "right": HandKalman(params)}
+        self.filters: dict[Side, HandKalman] = {
+            "left": HandKalman(params),
+            "right": HandKalman(params),
+        }
 
-    def fuse(self, side: Side, t_s: float, views: list[SensorView], threshold: float
-             ) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None, bool]:
+    def fuse(
+        self, side: Side, t_s: float, views: list[SensorView], threshold: float
+    ) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None, bool]:
         kf = self.filters[side]
         for v in views:
             if v.fresh and not v.occluded and not v.stale and v.position_in_robot_m is not None:
@@ -187,8 +200,9 @@ class _Kalman(_Method):
 class FusionEngine:
     """Feed body frames in arrival order; get a :class:`FusedHands` after each accepted one."""
 
-    def __init__(self, sensor_ids: tuple[str, ...], calibration: Calibration,
-                 params: FusionParams) -> None:
+    def __init__(
+        self, sensor_ids: tuple[str, ...], calibration: Calibration, params: FusionParams
+    ) -> None:
         if not sensor_ids:
             raise ValueError("the fusion needs at least one sensor")
         if len(set(sensor_ids)) != len(sensor_ids):
@@ -215,7 +229,8 @@ class FusionEngine:
         if name == "kalman":
             return _Kalman(self.params.kalman)
         raise ValueError(
-            f"unknown fusion method {name!r}; valid: {', '.join(valid_methods(self.sensor_ids))}")
+            f"unknown fusion method {name!r}; valid: {', '.join(valid_methods(self.sensor_ids))}"
+        )
 
     def set_calibration(self, calibration: Calibration) -> None:
         """Switch calibration (hot reload); per-sensor tracking history is kept."""
@@ -225,8 +240,9 @@ class FusionEngine:
             c = calibration.for_sensor(sid)
             w, x, y, z = c.orientation_in_robot_wxyz
             rot = Rotation.from_quat([x, y, z, w]).as_matrix()
-            f = old.get(sid) or _SensorFront(sid, rot, np.asarray(c.position_in_robot_m, float),
-                                            int(c.time_offset_ns))
+            f = old.get(sid) or _SensorFront(
+                sid, rot, np.asarray(c.position_in_robot_m, float), int(c.time_offset_ns)
+            )
             f.rotation = rot
             f.translation_m = np.asarray(c.position_in_robot_m, dtype=np.float64)
             f.time_offset_ns = int(c.time_offset_ns)
@@ -244,8 +260,11 @@ class FusionEngine:
                 self.counters["duplicate"] += 1
                 return False
             if frame.seq < f.last_seq:
-                restarted = (f.last_seq - frame.seq > self.params.restart_seq_gap
-                             and f.last_stamp_ns is not None and stamp_ns > f.last_stamp_ns)
+                restarted = (
+                    f.last_seq - frame.seq > self.params.restart_seq_gap
+                    and f.last_stamp_ns is not None
+                    and stamp_ns > f.last_stamp_ns
+                )
                 if not restarted:
                     self.counters["out_of_order"] += 1
                     return False
@@ -294,6 +313,10 @@ class FusionEngine:
             f.views[side].fresh = False
         return out
 
+    def sensor_views(self, side: Side) -> dict[str, SensorView]:
+        """What each sensor last said about ``side`` (for tracing and benchmarks)."""
+        return {f.sensor_id: f.views[side] for f in self._fronts}
+
     def tick(self, recv_ns: int) -> FusedHands:
         """Output without a new frame (heartbeat while sensors are silent)."""
         stamp = max(self._newest_stamp_ns or 0, 0)
@@ -324,26 +347,41 @@ class FusionEngine:
                 pos = self._last_position.get(side, np.zeros(3))
                 valid = False
             self._last_position[side] = pos
-            mode = update_palm_mode(self._palm[side], t_s, [v.normal_in_robot if not v.stale else None
-                                                            for v in views],
-                                    [v.weight for v in views], self.params.palm)
+            mode = update_palm_mode(
+                self._palm[side],
+                t_s,
+                [v.normal_in_robot if not v.stale else None for v in views],
+                [v.weight for v in views],
+                self.params.palm,
+            )
             hands[side] = HandEstimate.trusted(
-                position_in_robot_m=pos, covariance_m2=cov,
+                position_in_robot_m=pos,
+                covariance_m2=cov,
                 weights=np.array([v.weight for v in views]),
                 occluded=np.array([v.occluded for v in views], dtype=bool),
                 stale=np.array([v.stale for v in views], dtype=bool),
-                palm_mode=mode, valid=bool(valid),
+                palm_mode=mode,
+                valid=bool(valid),
             )
         self._seq += 1
-        return FusedHands.trusted(seq=self._seq, stamp_ns=max(stamp_ns, 0), host_time_ns=recv_ns,
-                          method=self.method.name, sensor_ids=self.sensor_ids,
-                          left=hands["left"], right=hands["right"])
+        return FusedHands.trusted(
+            seq=self._seq,
+            stamp_ns=max(stamp_ns, 0),
+            host_time_ns=recv_ns,
+            method=self.method.name,
+            sensor_ids=self.sensor_ids,
+            left=hands["left"],
+            right=hands["right"],
+        )
 
 
-def build_fusion_engine(sensor_ids: tuple[str, ...], calibration: Calibration,
-                        params: FusionParams) -> FusionEngine:
+def build_fusion_engine(
+    sensor_ids: tuple[str, ...], calibration: Calibration, params: FusionParams
+) -> FusionEngine:
     missing = [s for s in sensor_ids if s not in {c.sensor_id for c in calibration.sensors}]
     if missing:
-        raise ValueError(f"calibration {calibration.calibration_id!r} has no entry for {missing}; "
-                         f"it covers {[c.sensor_id for c in calibration.sensors]}")
+        raise ValueError(
+            f"calibration {calibration.calibration_id!r} has no entry for {missing}; "
+            f"it covers {[c.sensor_id for c in calibration.sensors]}"
+        )
     return FusionEngine(sensor_ids, calibration, params)

@@ -164,8 +164,10 @@ class K4abtBody:
                 f"orientations_in_camera_wxyz: joint {j} ({JOINT_NAMES[j]}) has norm "
                 f"{norms[j]:.4f}; expected a unit quaternion"
             )
-        if conf.shape != (NUM_JOINTS,) or conf.dtype.kind not in "iu" or not (
-            (conf >= Confidence.NONE).all() and (conf <= Confidence.HIGH).all()
+        if (
+            conf.shape != (NUM_JOINTS,)
+            or conf.dtype.kind not in "iu"
+            or not ((conf >= Confidence.NONE).all() and (conf <= Confidence.HIGH).all())
         ):
             raise ValueError("confidence: expected 32 integer K4ABT levels 0 (NONE) to 3 (HIGH)")
         quat = quat / norms[:, None]
@@ -468,4 +470,3 @@ def build_body_track(recording: K4abtRecording, *, body_id: int | None = None) -
         positions_in_camera_m=np.array(positions),
         confidence=np.array(confidence),
     )
-

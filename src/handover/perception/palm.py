@@ -54,7 +54,7 @@ def compute_palm_normal(
     norm = float(np.linalg.norm(n))
     if not norm > 1e-6:
         return None
-    return n / norm  # type: ignore[no-any-return]
+    return n / norm
 
 
 @dataclass

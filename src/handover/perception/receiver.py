@@ -8,7 +8,9 @@ chosen, keep that body id while the tracker reports it, unless another body is n
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -38,7 +40,7 @@ class ReceiverState:
 def select_receiver(
     state: ReceiverState,
     t_s: float,
-    bodies: list[tuple[int, NDArray[np.floating]]],
+    bodies: Sequence[tuple[int, NDArray[np.floating[Any]]]],
     params: ReceiverParams,
 ) -> int | None:
     """Index into ``bodies`` ((body_id, positions_in_camera_m (32, 3))) of the receiver."""

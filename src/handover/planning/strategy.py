@@ -30,6 +30,7 @@ from handover.msgs import (
     BaseCommand,
     BaseState,
     FusedHands,
+    HandEstimate,
     PlannerEvent,
     PlannerState,
     PlannerStatus,
@@ -107,8 +108,9 @@ class PlannerOutput:
     events: list[PlannerEvent] = field(default_factory=list)
 
 
-def choose_leader(left_hand_confidence: float, right_hand_confidence: float, current: Side,
-                  hysteresis: float) -> Side:
+def choose_leader(
+    left_hand_confidence: float, right_hand_confidence: float, current: Side, hysteresis: float
+) -> Side:
     """The arm on the side of the more confident hand leads.
 
     The receiver faces the robot, so their right hand is on the robot's left: "if the right
@@ -161,8 +163,15 @@ class HandoverPlanner:
         if to == self.state:
             return
         self._event_seq += 1
-        events.append(PlannerEvent(seq=self._event_seq, stamp_ns=now_ns, from_state=self.state,
-                                   to_state=to, reason=reason[:300]))
+        events.append(
+            PlannerEvent(
+                seq=self._event_seq,
+                stamp_ns=now_ns,
+                from_state=self.state,
+                to_state=to,
+                reason=reason[:300],
+            )
+        )
         self.state = to
         self.state_since_ns = now_ns
         self.reason = reason
@@ -173,8 +182,9 @@ class HandoverPlanner:
         return ev
 
     # -- helpers ---------------------------------------------------------------------------
-    def _trackable(self, now_ns: int, hands: FusedHands | None, hands_recv_ns: int | None
-                   ) -> tuple[bool, str]:
+    def _trackable(
+        self, now_ns: int, hands: FusedHands | None, hands_recv_ns: int | None
+    ) -> tuple[bool, str]:
         if hands is None or hands_recv_ns is None:
             return False, "no fused hands yet"
         if now_ns - hands_recv_ns > self.p.hands_timeout_s * 1e9:
@@ -192,22 +202,51 @@ class HandoverPlanner:
         assert mode in ("up", "down")
         self._mode = mode
         dt = 0.0 if self._last_ns is None else (now_ns - self._last_ns) / 1e9
-        a = 1.0 if self.p.smoothing_s <= 0 or not self.smoothed else min(dt / self.p.smoothing_s, 1.0)
-        prev_centre = (0.5 * (self.smoothed["left"] + self.smoothed["right"])
-                       if "left" in self.smoothed and "right" in self.smoothed else None)
-        for side, est in (("left", hands.left), ("right", hands.right)):
+        a = (
+            1.0
+            if self.p.smoothing_s <= 0 or not self.smoothed
+            else min(dt / self.p.smoothing_s, 1.0)
+        )
+        prev_centre = (
+            0.5 * (self.smoothed["left"] + self.smoothed["right"])
+            if "left" in self.smoothed and "right" in self.smoothed
+            else None
+        )
+        sides: tuple[tuple[Side, HandEstimate], ...] = (
+            ("left", hands.left),
+            ("right", hands.right),
+        )
+        for side, est in sides:
             p = np.asarray(est.position_in_robot_m, dtype=np.float64)
             prev = self.smoothed.get(side)
             self.smoothed[side] = p if prev is None else prev + a * (p - prev)
         if prev_centre is not None and dt > 0:
-            v = float(np.linalg.norm(0.5 * (self.smoothed["left"] + self.smoothed["right"])
-                                     - prev_centre)) / dt
+            v = (
+                float(
+                    np.linalg.norm(
+                        0.5 * (self.smoothed["left"] + self.smoothed["right"]) - prev_centre
+                    )
+                )
+                / dt
+            )
             # the smoothed centre's speed, low-passed like the positions
-            self.hands_speed_m_s += min(dt / max(self.p.smoothing_s, 1e-3), 1.0) * (v - self.hands_speed_m_s)
-        self.location = compute_handover_location(self.smoothed["left"], self.smoothed["right"],
-                                                  mode, self.p.l_h_m, self.p.l_v_m, self.p.offset_m)
-        self.leader = choose_leader(_best(hands.left.weights), _best(hands.right.weights),
-                                    self.leader, self.p.leader_hysteresis)
+            self.hands_speed_m_s += min(dt / max(self.p.smoothing_s, 1e-3), 1.0) * (
+                v - self.hands_speed_m_s
+            )
+        self.location = compute_handover_location(
+            self.smoothed["left"],
+            self.smoothed["right"],
+            mode,
+            self.p.l_h_m,
+            self.p.l_v_m,
+            self.p.offset_m,
+        )
+        self.leader = choose_leader(
+            _best(hands.left.weights),
+            _best(hands.right.weights),
+            self.leader,
+            self.p.leader_hysteresis,
+        )
 
     def _desired_leader_pose(self) -> GripperPose:
         """Leader gripper pose for the current location: the carry orientation yawed by d_xy."""
@@ -222,8 +261,11 @@ class HandoverPlanner:
         c, s = np.cos(yaw), np.sin(yaw)
         Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         rot = Rz @ wxyz_to_matrix(carry.orientation_in_robot_wxyz)
-        pos = (self.location.left_gripper_in_robot_m if self.leader == "left"
-               else self.location.right_gripper_in_robot_m)
+        pos = (
+            self.location.left_gripper_in_robot_m
+            if self.leader == "left"
+            else self.location.right_gripper_in_robot_m
+        )
         pos = np.clip(pos, self.p.reach_min_m, self.p.reach_max_m)
         return GripperPose(pos, matrix_to_wxyz(rot))
 
@@ -232,27 +274,42 @@ class HandoverPlanner:
         assert self.location is not None
         final = self._desired_leader_pose()
         toward_robot = np.array([-self.location.d_xy[1], self.location.d_xy[0], 0.0])  # k × d_xy
-        pos = np.clip(final.position_in_robot_m + toward_robot * self.p.clearance_m,
-                      self.p.reach_min_m, self.p.reach_max_m)
+        pos = np.clip(
+            final.position_in_robot_m + toward_robot * self.p.clearance_m,
+            self.p.reach_min_m,
+            self.p.reach_max_m,
+        )
         return GripperPose(pos, final.orientation_in_robot_wxyz)
 
     def _both(self, leader_pose: GripperPose) -> dict[Side, GripperPose]:
         assert self.grasp is not None
         follower = follower_pose(leader_pose, self.grasp, self.leader)
         fp = GripperPose.from_se3(follower)
-        return {"left": leader_pose, "right": fp} if self.leader == "left" else \
-            {"left": fp, "right": leader_pose}
+        return (
+            {"left": leader_pose, "right": fp}
+            if self.leader == "left"
+            else {"left": fp, "right": leader_pose}
+        )
 
     def _rate_limit(self, now_ns: int, cur: GripperPose, goal: GripperPose) -> GripperPose:
         dt = 0.0 if self._last_ns is None else min((now_ns - self._last_ns) / 1e9, 0.1)
         dp = goal.position_in_robot_m - cur.position_in_robot_m
         dist = float(np.linalg.norm(dp))
         step = self.p.max_speed_m_s * dt
-        pos = goal.position_in_robot_m if dist <= step else cur.position_in_robot_m + dp * (step / dist)
+        pos = (
+            goal.position_in_robot_m
+            if dist <= step
+            else cur.position_in_robot_m + dp * (step / dist)
+        )
         ang = cur.angle_to_rad(goal)
         rstep = self.p.max_rotation_rad_s * dt
-        q = goal.orientation_in_robot_wxyz if ang <= rstep else slerp_wxyz(
-            cur.orientation_in_robot_wxyz, goal.orientation_in_robot_wxyz, rstep / ang)
+        q = (
+            goal.orientation_in_robot_wxyz
+            if ang <= rstep
+            else slerp_wxyz(
+                cur.orientation_in_robot_wxyz, goal.orientation_in_robot_wxyz, rstep / ang
+            )
+        )
         return GripperPose(pos, q)
 
     # -- the step --------------------------------------------------------------------------
@@ -267,8 +324,9 @@ class HandoverPlanner:
         ev: list[PlannerEvent] = []
         base_cmd: BaseCommand | None = None
         raw_ok, why = self._trackable(now_ns, hands, hands_recv_ns)
-        self._hands_silent = hands_recv_ns is not None and \
-            now_ns - hands_recv_ns > self.p.hands_timeout_s * 1e9
+        self._hands_silent = (
+            hands_recv_ns is not None and now_ns - hands_recv_ns > self.p.hands_timeout_s * 1e9
+        )
         if raw_ok:
             self.untrackable_since_ns = None
             if self.trackable_since_ns is None:
@@ -277,8 +335,11 @@ class HandoverPlanner:
             self.trackable_since_ns = None
             if self.untrackable_since_ns is None:
                 self.untrackable_since_ns = now_ns
-        lost = (not raw_ok and self.untrackable_since_ns is not None
-                and now_ns - self.untrackable_since_ns >= self.p.lose_after_s * 1e9)
+        lost = (
+            not raw_ok
+            and self.untrackable_since_ns is not None
+            and now_ns - self.untrackable_since_ns >= self.p.lose_after_s * 1e9
+        )
         trackable = raw_ok
         if trackable and hands is not None:
             self._update_location(now_ns, hands)
@@ -297,15 +358,21 @@ class HandoverPlanner:
                     self.carry_leader = {"left": lp, "right": rp}
                     self.cmd = {"left": lp, "right": rp}
                     self.leader = "left"
-                    self._go(now_ns, "approach" if self.p.approach_enabled else "track",
-                             "box grasped; grasp transform stored", ev)
+                    self._go(
+                        now_ns,
+                        "approach" if self.p.approach_enabled else "track",
+                        "box grasped; grasp transform stored",
+                        ev,
+                    )
             else:
                 self._closed_since_ns = None
         elif st == "approach":
             base_cmd = self._approach(now_ns, hands, trackable, base, ev)
         elif st in ("track", "return_to_base"):
-            resume = (self.trackable_since_ns is not None
-                      and now_ns - self.trackable_since_ns >= self.p.resume_after_s * 1e9)
+            resume = (
+                self.trackable_since_ns is not None
+                and now_ns - self.trackable_since_ns >= self.p.resume_after_s * 1e9
+            )
             if st == "track" and lost:
                 self._go(now_ns, "return_to_base", why, ev)
             elif st == "return_to_base" and resume:
@@ -315,7 +382,9 @@ class HandoverPlanner:
             self._go(now_ns, "release", "grippers opening", ev)
         elif st == "release":
             self.grippers_closed = False
-            opened = arm is not None and not arm.left.gripper_closed and not arm.right.gripper_closed
+            opened = (
+                arm is not None and not arm.left.gripper_closed and not arm.right.gripper_closed
+            )
             if opened and now_ns - self.state_since_ns >= self.p.release_s * 1e9:
                 self._go(now_ns, "done", "box released", ev)
 
@@ -327,8 +396,14 @@ class HandoverPlanner:
         status = self._status(now_ns, hands)
         return PlannerOutput(target, base_cmd, status, ev)
 
-    def _approach(self, now_ns: int, hands: FusedHands | None, trackable: bool,
-                  base: BaseState | None, ev: list[PlannerEvent]) -> BaseCommand | None:
+    def _approach(
+        self,
+        now_ns: int,
+        hands: FusedHands | None,
+        trackable: bool,
+        base: BaseState | None,
+        ev: list[PlannerEvent],
+    ) -> BaseCommand | None:
         if self._base_goal is None:
             if not trackable or self.location is None:
                 self._steady = None
@@ -351,37 +426,58 @@ class HandoverPlanner:
             self._go(now_ns, "track", f"base arrived ({self._base_goal[0]:.2f} m)", ev)
             self.smoothed.clear()  # the robot frame moved with the base
             return None
-        return BaseCommand(seq=self._base_goal_id, stamp_ns=now_ns, mode="goto",
-                           goal_id=self._base_goal_id,
-                           displacement_m=np.array(self._base_goal, dtype=np.float64))
+        return BaseCommand(
+            seq=self._base_goal_id,
+            stamp_ns=now_ns,
+            mode="goto",
+            goal_id=self._base_goal_id,
+            displacement_m=np.array(self._base_goal, dtype=np.float64),
+        )
 
-    def _arm_target(self, now_ns: int, arm: ArmState | None, ev: list[PlannerEvent]
-                    ) -> ArmTarget | None:
+    def _arm_target(
+        self, now_ns: int, arm: ArmState | None, ev: list[PlannerEvent]
+    ) -> ArmTarget | None:
         if self.grasp is None or self.cmd is None:
             if arm is None:
                 return None
             # before the grasp: hold where the arms are, grippers as commanded
-            return ArmTarget(seq=self._seq, stamp_ns=now_ns, mode="hold", left=arm.left.pose,
-                             right=arm.right.pose, leader=self.leader,
-                             gripper_left_closed=self.grippers_closed,
-                             gripper_right_closed=self.grippers_closed)
+            return ArmTarget(
+                seq=self._seq,
+                stamp_ns=now_ns,
+                mode="hold",
+                left=arm.left.pose,
+                right=arm.right.pose,
+                leader=self.leader,
+                gripper_left_closed=self.grippers_closed,
+                gripper_right_closed=self.grippers_closed,
+            )
         st = self.state
         final: GripperPose | None = None
         if self._hands_silent and st in ("track", "return_to_base"):
             # Perception is down (not just the hands hidden): freeze where we are until it is
             # back, rather than moving on stale information.
             self.cmd = self._both(self.cmd[self.leader])
-            return ArmTarget.trusted(seq=self._seq, stamp_ns=now_ns, mode="track",
-                             left=_msg(self.cmd["left"]), right=_msg(self.cmd["right"]),
-                             leader=self.leader, gripper_left_closed=self.grippers_closed,
-                             gripper_right_closed=self.grippers_closed)
+            return ArmTarget.trusted(
+                seq=self._seq,
+                stamp_ns=now_ns,
+                mode="track",
+                left=_msg(self.cmd["left"]),
+                right=_msg(self.cmd["right"]),
+                leader=self.leader,
+                gripper_left_closed=self.grippers_closed,
+                gripper_right_closed=self.grippers_closed,
+            )
         if st == "track" and self.location is not None:
             final = self._desired_leader_pose()
             goal = final
             if self._stage == "waypoint":
-                toward_robot = np.array([-self.location.d_xy[1], self.location.d_xy[0], 0.0])  # k × d_xy
-                goal = GripperPose(final.position_in_robot_m + toward_robot * self.p.clearance_m,
-                                   final.orientation_in_robot_wxyz)
+                toward_robot = np.array(
+                    [-self.location.d_xy[1], self.location.d_xy[0], 0.0]
+                )  # k × d_xy
+                goal = GripperPose(
+                    final.position_in_robot_m + toward_robot * self.p.clearance_m,
+                    final.orientation_in_robot_wxyz,
+                )
                 if self.cmd[self.leader].distance_to_m(goal) < self.p.waypoint_tolerance_m:
                     self._stage = "final"
                     goal = final
@@ -400,24 +496,43 @@ class HandoverPlanner:
             desired = self._both(final)
             self.desired = desired
             if arm is not None:
-                err = max(_pose(arm.left.pose).distance_to_m(desired["left"]),
-                          _pose(arm.right.pose).distance_to_m(desired["right"]))
+                err = max(
+                    _pose(arm.left.pose).distance_to_m(desired["left"]),
+                    _pose(arm.right.pose).distance_to_m(desired["right"]),
+                )
                 self.delivery_error_m = err
-                if err < self.p.deliver_tolerance_m and \
-                        self.hands_speed_m_s < self.p.deliver_max_hand_speed_m_s:
-                    self._go(now_ns, "deliver", f"both grippers within {err * 100:.1f} cm, hands "
-                             f"moving {self.hands_speed_m_s * 100:.1f} cm/s", ev)
-        return ArmTarget.trusted(seq=self._seq, stamp_ns=now_ns, mode="track",
-                         left=_msg(self.cmd["left"]), right=_msg(self.cmd["right"]),
-                         leader=self.leader, gripper_left_closed=self.grippers_closed,
-                         gripper_right_closed=self.grippers_closed)
+                if (
+                    err < self.p.deliver_tolerance_m
+                    and self.hands_speed_m_s < self.p.deliver_max_hand_speed_m_s
+                ):
+                    self._go(
+                        now_ns,
+                        "deliver",
+                        f"both grippers within {err * 100:.1f} cm, hands "
+                        f"moving {self.hands_speed_m_s * 100:.1f} cm/s",
+                        ev,
+                    )
+        return ArmTarget.trusted(
+            seq=self._seq,
+            stamp_ns=now_ns,
+            mode="track",
+            left=_msg(self.cmd["left"]),
+            right=_msg(self.cmd["right"]),
+            leader=self.leader,
+            gripper_left_closed=self.grippers_closed,
+            gripper_right_closed=self.grippers_closed,
+        )
 
     def _status(self, now_ns: int, hands: FusedHands | None) -> PlannerStatus:
         loc = self.location
         zero = np.zeros(3)
         return PlannerStatus.trusted(
-            seq=self._seq, stamp_ns=now_ns, state=self.state, state_since_ns=self.state_since_ns,
-            leader=self.leader, palm_mode=self._mode,
+            seq=self._seq,
+            stamp_ns=now_ns,
+            state=self.state,
+            state_since_ns=self.state_since_ns,
+            leader=self.leader,
+            palm_mode=self._mode,
             trackable_left=bool(hands is not None and hands.left.valid),
             trackable_right=bool(hands is not None and hands.right.valid),
             location_left_m=np.clip(loc.left_gripper_in_robot_m, -19, 19) if loc else zero,
@@ -432,5 +547,7 @@ def _pose(p: PoseTarget) -> GripperPose:
 
 
 def _msg(p: GripperPose) -> PoseTarget:
-    return PoseTarget.trusted(position_in_robot_m=p.position_in_robot_m,
-                      orientation_in_robot_wxyz=p.orientation_in_robot_wxyz)
+    return PoseTarget.trusted(
+        position_in_robot_m=p.position_in_robot_m,
+        orientation_in_robot_wxyz=p.orientation_in_robot_wxyz,
+    )

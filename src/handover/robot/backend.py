@@ -183,8 +183,12 @@ class SimArmBackend:
 
     def command_torque(self, tau_nm: ArrayLike) -> None:
         """Set the torque (saturated at the effort limits); non-finite torque → ValueError."""
-        if type(tau_nm) is np.ndarray and tau_nm.shape == (NUM_ARM_JOINTS,) \
-                and tau_nm.dtype == np.float64 and math.isfinite(tau_nm.dot(tau_nm)):
+        if (
+            type(tau_nm) is np.ndarray
+            and tau_nm.shape == (NUM_ARM_JOINTS,)
+            and tau_nm.dtype == np.float64
+            and math.isfinite(tau_nm.dot(tau_nm))
+        ):
             tau = tau_nm.copy()  # the 1 kHz path: one dot product checks finiteness
         else:
             tau = np.array(_torque_vector(tau_nm))

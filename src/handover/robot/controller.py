@@ -252,7 +252,7 @@ def _joint_vector(value: ArrayLike, name: str) -> FloatArray:
     return arr
 
 
-def compute_control(  # noqa: PLR0917 - the documented call signature
+def compute_control(
     model: DualArmModel,
     data: Any,
     q: ArrayLike,

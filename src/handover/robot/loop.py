@@ -99,7 +99,12 @@ class ArmControlLoop:
         current = self._current_pose() or self._pose_now(reading.q_rad)
         setpoint = self.governor.command(now_ns, current) or current
         out = compute_control(
-            self.model, self.data, reading.q_rad, reading.dq_rad_s, setpoint, self.gains,
+            self.model,
+            self.data,
+            reading.q_rad,
+            reading.dq_rad_s,
+            setpoint,
+            self.gains,
             self.posture_q,
         )
         self._setpoint = setpoint
@@ -114,8 +119,10 @@ class ArmControlLoop:
         at_rest = getattr(self.backend, "at_rest", None)
         if out is None or at_rest is None or not at_rest():
             return False
-        if max(out.left.position_error_m, out.right.position_error_m) > tol_m or \
-                max(out.left.orientation_error_rad, out.right.orientation_error_rad) > tol_rad:
+        if (
+            max(out.left.position_error_m, out.right.position_error_m) > tol_m
+            or max(out.left.orientation_error_rad, out.right.orientation_error_rad) > tol_rad
+        ):
             return False
         goal = self.governor.goal
         sp = self._setpoint
@@ -178,13 +185,13 @@ class ArmControlLoop:
         return ArmState.trusted(
             seq=self._seq,
             stamp_ns=now_ns,
-            status=status,  # type: ignore[arg-type]
+            status=status,
             q_rad=np.clip(reading.q_rad, -9.9, 9.9),
             dq_rad_s=np.clip(reading.dq_rad_s, -99, 99),
             tau_nm=tau,
             left=sides["left"],
             right=sides["right"],
-            leader=self.leader,  # type: ignore[arg-type]
+            leader=self.leader,
             target_clamped=bool(
                 self.governor.counts.get("workspace", 0) or self.governor.counts.get("jump", 0)
             ),

@@ -453,8 +453,9 @@ class SafetyGovernor:
         tau = _vec14(tau_nm, "tau_nm")
         lim = self._tau_limit
         # Fast path for the 1 kHz loop: nothing near a limit and nothing saturated.
-        if (min((qv - self._q_guard_lo).min(), (self._q_guard_hi - qv).min()) > 0.0
-                and bool((np.abs(tau) <= lim).all())):
+        if min((qv - self._q_guard_lo).min(), (self._q_guard_hi - qv).min()) > 0.0 and bool(
+            (np.abs(tau) <= lim).all()
+        ):
             out = tau.copy() if tau.flags.writeable else tau
             out.flags.writeable = False
             return out

@@ -59,15 +59,18 @@ class ArmCtrlService:
             from handover.sim.arm_setup import build_sim_backend
             from handover.sim.scenario import load_scenario
 
-            sim, posture = build_sim_backend(load_scenario(settings.sim_scenario),
-                                             start_ns=time.time_ns())
+            sim, posture = build_sim_backend(
+                load_scenario(settings.sim_scenario), start_ns=time.time_ns()
+            )
             self.sim = sim
             backend = sim
             model = sim.model
         else:
             backend = RealArmBackend()  # raises with what is missing when ROS is absent
             model = build_dual_arm_model()
-        self.loop = ArmControlLoop(model, backend, settings.gains, settings.safety, posture_q=posture)
+        self.loop = ArmControlLoop(
+            model, backend, settings.gains, settings.safety, posture_q=posture
+        )
         self.target_in = bus.subscribe(ARM_TARGET, ArmTarget, wake=False)
         self.estop_in = bus.subscribe(ARM_ESTOP, EStop, mode="fifo", depth=64, wake=False)
         self.state_pub = bus.publisher(ARM_STATE, ArmState)

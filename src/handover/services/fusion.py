@@ -45,7 +45,9 @@ class FusionSettings(ServiceSettings):
     @model_validator(mode="after")
     def _one_calibration(self) -> FusionSettings:
         if self.calibration_file is None and self.calibration_scenario is None:
-            raise ValueError("set calibration_file (a real system) or calibration_scenario (simulation)")
+            raise ValueError(
+                "set calibration_file (a real system) or calibration_scenario (simulation)"
+            )
         return self
 
 
@@ -87,8 +89,12 @@ class FusionService:
         self._last_out_ns = 0
         self._last: FusedHands | None = None
         self._lock = threading.Lock()
-        log.info("fusion: method %s over sensors %s, calibration %s", settings.fusion.method,
-                 ", ".join(settings.sensor_ids), cal.calibration_id)
+        log.info(
+            "fusion: method %s over sensors %s, calibration %s",
+            settings.fusion.method,
+            ", ".join(settings.sensor_ids),
+            cal.calibration_id,
+        )
 
     def _mtime(self) -> float | None:
         p = self.settings.calibration_file
@@ -110,8 +116,11 @@ class FusionService:
             self.engine.set_calibration(cal)
         except (ValueError, KeyError) as exc:
             self.bus.counters["calibration_rejected"] += 1
-            log.error("calibration change rejected, keeping %s: %s",
-                      self.engine.calibration.calibration_id, exc)
+            log.error(
+                "calibration change rejected, keeping %s: %s",
+                self.engine.calibration.calibration_id,
+                exc,
+            )
             self._cal_mtime = m
             return
         self._cal_mtime = m

@@ -34,7 +34,7 @@ from handover.perception.receiver import ReceiverParams, ReceiverState, select_r
 from handover.transport.bus import Bus
 from handover.transport.runtime import run_service
 
-__all__ = ["FrameSource", "KinectService", "KinectSettings", "K4abtUnavailable"]
+__all__ = ["FrameSource", "K4abtUnavailable", "KinectService", "KinectSettings"]
 
 log = logging.getLogger(__name__)
 
@@ -101,8 +101,10 @@ class _SimFrames:
         sc = load_scenario(settings.sim.scenario)
         spec = next((s for s in sc.sensors if s.sensor_id == settings.sensor_id), None)
         if spec is None:
-            raise ValueError(f"scenario {sc.name!r} has no sensor {settings.sensor_id!r}; it has "
-                             f"{', '.join(sc.sensor_ids)}")
+            raise ValueError(
+                f"scenario {sc.name!r} has no sensor {settings.sensor_id!r}; it has "
+                f"{', '.join(sc.sensor_ids)}"
+            )
         self.sc = sc
         self.spec = spec
         from handover.sim.world import sim_stream
@@ -112,14 +114,22 @@ class _SimFrames:
         self.inbox = bus.subscribe(SIM_WORLD, WorldSnapshot, wake=False)
         self.snapshot: WorldSnapshot | None = None
         self.pending: deque[tuple[int, BodyFrame]] = deque()
-        self.radii = {k: float(getattr(sc.receiver, k)) for k in (
-            "torso_radius_m", "upper_arm_radius_m", "forearm_radius_m", "thigh_radius_m",
-            "shank_radius_m", "head_radius_m")}
+        self.radii = {
+            k: float(getattr(sc.receiver, k))
+            for k in (
+                "torso_radius_m",
+                "upper_arm_radius_m",
+                "forearm_radius_m",
+                "thigh_radius_m",
+                "shank_radius_m",
+                "head_radius_m",
+            )
+        }
 
     def poll(self, now_ns: int) -> list[BodyFrame]:
+        from handover.robot.quaternion import wxyz_to_matrix
         from handover.sim.geometry import Boxes, Capsules
         from handover.sim.sensor_model import body_capsules
-        from handover.robot.quaternion import wxyz_to_matrix
 
         got = self.inbox.latest()
         if got is not None:
@@ -131,14 +141,24 @@ class _SimFrames:
             joints = np.asarray(snap.joints_in_world_m)
             segs = np.asarray(snap.arm_segments_in_world_m)
             caps = Capsules(segs[:, 0, :], segs[:, 1, :], np.asarray(snap.arm_radii_m))
-            boxes = Boxes(np.asarray(snap.boxes_center_m),
-                          np.array([wxyz_to_matrix(q) for q in snap.boxes_wxyz]).reshape(-1, 3, 3),
-                          np.asarray(snap.boxes_half_extent_m))
-            pose = self.model.pose_in_world(np.asarray(snap.base_pose_in_world),
-                                            self.sc.robot.base_height_m)
-            frame = self.model.capture(t_s, now_ns, pose, joints,
-                                       np.asarray(snap.joint_orientations_in_world_wxyz),
-                                       body_capsules(joints, self.radii), caps, boxes)
+            boxes = Boxes(
+                np.asarray(snap.boxes_center_m),
+                np.array([wxyz_to_matrix(q) for q in snap.boxes_wxyz]).reshape(-1, 3, 3),
+                np.asarray(snap.boxes_half_extent_m),
+            )
+            pose = self.model.pose_in_world(
+                np.asarray(snap.base_pose_in_world), self.sc.robot.base_height_m
+            )
+            frame = self.model.capture(
+                t_s,
+                now_ns,
+                pose,
+                joints,
+                np.asarray(snap.joint_orientations_in_world_wxyz),
+                body_capsules(joints, self.radii),
+                caps,
+                boxes,
+            )
             latency = self.spec.latency_s + float(self.rng.uniform(0.0, self.spec.latency_jitter_s))
             self.pending.append((now_ns + int(latency * 1e9), frame))
         while self.pending and self.pending[0][0] <= now_ns:
@@ -228,12 +248,22 @@ class _JsonFrames:
             body = None
             if idx is not None:
                 b = fr.bodies[idx]
-                body = Body(body_id=b.body_id, position_in_camera_m=b.positions_in_camera_m,
-                            orientation_in_camera_wxyz=b.orientations_in_camera_wxyz,
-                            confidence=np.asarray(b.confidence, dtype=np.uint8))
-            out.append(BodyFrame(sensor_id=self.settings.sensor_id, seq=self._seq,
-                                 sensor_time_ns=max(fr.time_ns, 0), host_time_ns=due,
-                                 bodies_in_view=len(fr.bodies), body=body))
+                body = Body(
+                    body_id=b.body_id,
+                    position_in_camera_m=b.positions_in_camera_m,
+                    orientation_in_camera_wxyz=b.orientations_in_camera_wxyz,
+                    confidence=np.asarray(b.confidence, dtype=np.uint8),
+                )
+            out.append(
+                BodyFrame(
+                    sensor_id=self.settings.sensor_id,
+                    seq=self._seq,
+                    sensor_time_ns=max(fr.time_ns, 0),
+                    host_time_ns=due,
+                    bodies_in_view=len(fr.bodies),
+                    body=body,
+                )
+            )
         if self._i >= len(self.rec.frames) and self.settings.k4abt_json.loop:
             self._i = 0
             self._t0_wall = now_ns
@@ -248,12 +278,13 @@ class _LiveFrames:
 
     def __init__(self, settings: KinectSettings) -> None:
         try:
-            import pykinect_azure as pk  # type: ignore[import-not-found]
+            import pykinect_azure as pk
         except ImportError:
             raise K4abtUnavailable(
                 "source 'k4abt' needs the Azure Kinect Sensor SDK and Body Tracking SDK with "
                 "their Python bindings: install Microsoft's k4a 1.4 and k4abt 1.1 packages, then "
-                "`pip install 'handover[k4abt]'` (pykinect_azure)") from None
+                "`pip install 'handover[k4abt]'` (pykinect_azure)"
+            ) from None
         self.pk: Any = pk
         pk.initialize_libraries(track_body=True)
         cfg = pk.default_configuration
@@ -272,23 +303,46 @@ class _LiveFrames:
         bodies = []
         for i in range(bf.get_num_bodies()):
             sk = bf.get_body_skeleton(i)
-            pos = np.array([[j.position.x, j.position.y, j.position.z] for j in sk.joints[:NUM_JOINTS]]) / 1000.0
-            quat = np.array([[j.orientation.w, j.orientation.x, j.orientation.y, j.orientation.z]
-                             for j in sk.joints[:NUM_JOINTS]])
-            conf = np.array([int(j.confidence_level) for j in sk.joints[:NUM_JOINTS]], dtype=np.uint8)
+            pos = (
+                np.array(
+                    [[j.position.x, j.position.y, j.position.z] for j in sk.joints[:NUM_JOINTS]]
+                )
+                / 1000.0
+            )
+            quat = np.array(
+                [
+                    [j.orientation.w, j.orientation.x, j.orientation.y, j.orientation.z]
+                    for j in sk.joints[:NUM_JOINTS]
+                ]
+            )
+            conf = np.array(
+                [int(j.confidence_level) for j in sk.joints[:NUM_JOINTS]], dtype=np.uint8
+            )
             bodies.append((int(bf.get_body_id(i)), pos, quat, conf))
-        idx = select_receiver(self.state, host_ns / 1e9, [(b[0], b[1]) for b in bodies],
-                              self.settings.receiver)
+        idx = select_receiver(
+            self.state, host_ns / 1e9, [(b[0], b[1]) for b in bodies], self.settings.receiver
+        )
         body = None
         if idx is not None:
             bid, pos, quat, conf = bodies[idx]
             quat = quat / np.linalg.norm(quat, axis=1, keepdims=True)
-            body = Body(body_id=bid, position_in_camera_m=pos, orientation_in_camera_wxyz=quat,
-                        confidence=np.minimum(conf, int(Confidence.HIGH)))
+            body = Body(
+                body_id=bid,
+                position_in_camera_m=pos,
+                orientation_in_camera_wxyz=quat,
+                confidence=np.minimum(conf, int(Confidence.HIGH)),
+            )
         self._seq += 1
-        return [BodyFrame(sensor_id=self.settings.sensor_id, seq=self._seq,
-                          sensor_time_ns=int(bf.get_device_timestamp_usec()) * 1000,
-                          host_time_ns=host_ns, bodies_in_view=len(bodies), body=body)]
+        return [
+            BodyFrame(
+                sensor_id=self.settings.sensor_id,
+                seq=self._seq,
+                sensor_time_ns=int(bf.get_device_timestamp_usec()) * 1000,
+                host_time_ns=host_ns,
+                bodies_in_view=len(bodies),
+                body=body,
+            )
+        ]
 
     def close(self) -> None:
         self.device.close()
@@ -322,8 +376,11 @@ class KinectService:
 
     def health(self) -> tuple[str, str, dict[str, float]]:
         frac = self.with_body / self.published if self.published else 0.0
-        return "ok", f"{self.settings.source} source, sensor {self.settings.sensor_id}", {
-            "frames": float(self.published), "body_fraction": frac}
+        return (
+            "ok",
+            f"{self.settings.source} source, sensor {self.settings.sensor_id}",
+            {"frames": float(self.published), "body_fraction": frac},
+        )
 
     def close(self) -> None:
         self.source.close()
@@ -338,7 +395,9 @@ def run(settings: KinectSettings, bus: Bus, stop: threading.Event) -> None:
 
 
 register_service(
-    "kinect", KinectSettings, run,
+    "kinect",
+    KinectSettings,
+    run,
     instances={
         "kinect_top": {"sensor_id": "top"},
         "kinect_bottom": {"sensor_id": "bottom"},

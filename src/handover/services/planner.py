@@ -76,8 +76,13 @@ class PlannerService:
         self._arm = self.arm_in.latest() or self._arm
         self._base = self.base_in.latest() or self._base
         h = self._hands
-        out = self.core.step(now_ns, h.msg if h else None, h.recv_ns if h else None,
-                             self._fresh(self._arm, now_ns), self._fresh(self._base, now_ns))
+        out = self.core.step(
+            now_ns,
+            h.msg if h else None,
+            h.recv_ns if h else None,
+            self._fresh(self._arm, now_ns),
+            self._fresh(self._base, now_ns),
+        )
         if out.arm_target is not None:
             self.target_pub.put(out.arm_target)
         if out.base_command is not None:
@@ -91,8 +96,11 @@ class PlannerService:
 
     def health(self) -> tuple[str, str, dict[str, float]]:
         status = "ok" if self.core.state != "aborted" else "error"
-        return status, f"state {self.core.state}", {
-            "delivery_error_m": min(self.core.delivery_error_m, 1e9)}
+        return (
+            status,
+            f"state {self.core.state}",
+            {"delivery_error_m": min(self.core.delivery_error_m, 1e9)},
+        )
 
     def close(self) -> None:
         pass

@@ -75,7 +75,7 @@ class WorldService:
         self.world = World(self.sc, settings.experiment, settings.seed)
         self.bus = bus
         self.alive: dict[str, bool] = {}
-        bus.watch_alive(lambda n, up: self.alive.__setitem__(n, up))
+        bus.watch_alive(self.alive.__setitem__)
         self.arm_in = bus.subscribe(ARM_STATE, ArmState, wake=False)
         self.base_in = bus.subscribe(BASE_CMD, BaseCommand, mode="fifo", depth=64, wake=False)
         self.status_in = bus.subscribe(PLANNER_STATUS, PlannerStatus, wake=False)
@@ -108,8 +108,12 @@ class WorldService:
             log.warning("world: starting without %s after %.0f s", ", ".join(missing), waited)
         self._t0_ns = now_ns
         self._last_ns = now_ns
-        log.info("world: scenario %s, experiment %d, seed %d: clock started", self.sc.name,
-                 self.s.experiment, self.s.seed)
+        log.info(
+            "world: scenario %s, experiment %d, seed %d: clock started",
+            self.sc.name,
+            self.s.experiment,
+            self.s.seed,
+        )
         return True
 
     # -- step ----------------------------------------------------------------------------------
@@ -131,14 +135,23 @@ class WorldService:
         arm = self._arm.msg if self._arm else None
         if arm is not None:
             segs = arm_segments_in_robot(free_model(), self._data, np.asarray(arm.q_rad))
-            grippers = (np.asarray(arm.left.pose.position_in_robot_m),
-                        np.asarray(arm.right.pose.position_in_robot_m))
+            grippers = (
+                np.asarray(arm.left.pose.position_in_robot_m),
+                np.asarray(arm.right.pose.position_in_robot_m),
+            )
             w.set_arms(segs, grippers)
-            if w.box_held and not (arm.left.gripper_closed and arm.right.gripper_closed) \
-                    and self._status is not None and self._status.state in ("release", "done"):
+            if (
+                w.box_held
+                and not (arm.left.gripper_closed and arm.right.gripper_closed)
+                and self._status is not None
+                and self._status.state in ("release", "done")
+            ):
                 self._judge(t, grippers)
-        if self.handover_start_s is None and w.base.goal_id > 0 and \
-                w.base.reached_id == w.base.goal_id:
+        if (
+            self.handover_start_s is None
+            and w.base.goal_id > 0
+            and w.base.reached_id == w.base.goal_id
+        ):
             self.handover_start_s = t
             w.receiver.start_handover(t)
             log.info("world: base arrived at t=%.2f s: handover phase starts", t)
@@ -150,35 +163,70 @@ class WorldService:
         tl, tr = w.true_hands_in_robot(t)
         l_h, _, l_v = self.sc.box.size_m
         mode = self._status.palm_mode if self._status is not None else "unknown"
-        j = judge_delivery(grippers, (tl, tr), w.receiver.true_palm_mode(), mode, l_h, l_v,
-                           self.s.offset_m, self.sc.judge.tolerance_m)
+        j = judge_delivery(
+            grippers,
+            (tl, tr),
+            w.receiver.true_palm_mode(),
+            mode,
+            l_h,
+            l_v,
+            self.s.offset_m,
+            self.sc.judge.tolerance_m,
+        )
         w.release_box()
         dur = t - self.handover_start_s if self.handover_start_s is not None else None
-        self._finish(SimOutcome(stamp_ns=time.time_ns(), experiment=self.s.experiment,
-                                seed=self.s.seed, success=j.success, reason=j.reason,
-                                duration_s=dur, gripper_error_left_m=j.error_left_m,
-                                gripper_error_right_m=j.error_right_m, detail=j.detail[:500]))
+        self._finish(
+            SimOutcome(
+                stamp_ns=time.time_ns(),
+                experiment=self.s.experiment,
+                seed=self.s.seed,
+                success=j.success,
+                reason=j.reason,
+                duration_s=dur,
+                gripper_error_left_m=j.error_left_m,
+                gripper_error_right_m=j.error_right_m,
+                detail=j.detail[:500],
+            )
+        )
 
     def _check_timeout(self, t: float) -> None:
         if self.outcome is not None:
             return
         state = self._status.state if self._status is not None else "initialise"
-        if self.handover_start_s is not None and t - self.handover_start_s > self.sc.judge.time_limit_s:
-            reason = "timeout_tracking_lost" if state == "return_to_base" else "timeout_not_converged"
+        if (
+            self.handover_start_s is not None
+            and t - self.handover_start_s > self.sc.judge.time_limit_s
+        ):
+            reason = (
+                "timeout_tracking_lost" if state == "return_to_base" else "timeout_not_converged"
+            )
         elif self.handover_start_s is None and t > self.sc.judge.time_limit_s + 10.0:
             reason = "approach_failed"
-        elif state == "aborted" or (self._arm is not None and self._arm.msg.status in ("estop", "fault")):
+        elif state == "aborted" or (
+            self._arm is not None and self._arm.msg.status in ("estop", "fault")
+        ):
             reason = "safety_stop"
         else:
             return
-        self._finish(SimOutcome(stamp_ns=time.time_ns(), experiment=self.s.experiment,
-                                seed=self.s.seed, success=False, reason=reason,
-                                detail=f"planner state {state}"))
+        self._finish(
+            SimOutcome(
+                stamp_ns=time.time_ns(),
+                experiment=self.s.experiment,
+                seed=self.s.seed,
+                success=False,
+                reason=reason,
+                detail=f"planner state {state}",
+            )
+        )
 
     def _finish(self, outcome: SimOutcome) -> None:
         self.outcome = outcome
-        log.info("world: outcome %s (%s) %s", "SUCCESS" if outcome.success else "FAILURE",
-                 outcome.reason, outcome.detail)
+        log.info(
+            "world: outcome %s (%s) %s",
+            "SUCCESS" if outcome.success else "FAILURE",
+            outcome.reason,
+            outcome.detail,
+        )
         self.outcome_pub.put(outcome)
 
     def _publish(self, now_ns: int, t: float) -> None:
@@ -187,13 +235,23 @@ class WorldService:
         joints, orient = w.receiver.joints(t)
         caps, boxes = w.occluders()
         quats = np.array([matrix_to_wxyz(R) for R in boxes.rotation])
-        self.world_pub.put(WorldSnapshot(
-            seq=self._seq, stamp_ns=now_ns, joints_in_world_m=joints,
-            joint_orientations_in_world_wxyz=orient, base_pose_in_world=w.base.pose.copy(),
-            boxes_center_m=boxes.center, boxes_wxyz=quats, boxes_half_extent_m=boxes.half_extent,
-            arm_segments_in_world_m=np.stack([caps.a, caps.b], axis=1) if len(caps) else np.zeros((0, 2, 3)),
-            arm_radii_m=caps.r, box_held=w.box_held,
-        ))
+        self.world_pub.put(
+            WorldSnapshot(
+                seq=self._seq,
+                stamp_ns=now_ns,
+                joints_in_world_m=joints,
+                joint_orientations_in_world_wxyz=orient,
+                base_pose_in_world=w.base.pose.copy(),
+                boxes_center_m=boxes.center,
+                boxes_wxyz=quats,
+                boxes_half_extent_m=boxes.half_extent,
+                arm_segments_in_world_m=np.stack([caps.a, caps.b], axis=1)
+                if len(caps)
+                else np.zeros((0, 2, 3)),
+                arm_radii_m=caps.r,
+                box_held=w.box_held,
+            )
+        )
         if t >= self._next_base:
             self._next_base = t + 1.0 / self.s.base_hz
             self.base_pub.put(w.base.state_msg(self._seq, now_ns))
@@ -204,14 +262,28 @@ class WorldService:
             l_h, _, l_v = self.sc.box.size_m
             want = compute_handover_location(tl, tr, mode, l_h, l_v, self.s.offset_m)
             phase: Literal["setup", "approach", "handover", "finished"] = (
-                "finished" if self.outcome is not None else
-                "handover" if self.handover_start_s is not None else
-                "approach" if w.base.goal_id > 0 else "setup")
-            self.truth_pub.put(SimTruth(
-                seq=self._seq, stamp_ns=now_ns, experiment=self.s.experiment, seed=self.s.seed,
-                hand_left_in_robot_m=tl, hand_right_in_robot_m=tr, palm_mode=mode,
-                desired_left_in_robot_m=want.left_gripper_in_robot_m,
-                desired_right_in_robot_m=want.right_gripper_in_robot_m, phase=phase))
+                "finished"
+                if self.outcome is not None
+                else "handover"
+                if self.handover_start_s is not None
+                else "approach"
+                if w.base.goal_id > 0
+                else "setup"
+            )
+            self.truth_pub.put(
+                SimTruth(
+                    seq=self._seq,
+                    stamp_ns=now_ns,
+                    experiment=self.s.experiment,
+                    seed=self.s.seed,
+                    hand_left_in_robot_m=tl,
+                    hand_right_in_robot_m=tr,
+                    palm_mode=mode,
+                    desired_left_in_robot_m=want.left_gripper_in_robot_m,
+                    desired_right_in_robot_m=want.right_gripper_in_robot_m,
+                    phase=phase,
+                )
+            )
         if self.outcome is not None and t >= self._next_outcome_repeat:
             # repeated so a late subscriber (the launcher, a laptop) still sees the verdict
             self._next_outcome_repeat = t + 1.0
@@ -219,8 +291,11 @@ class WorldService:
 
     def health(self) -> tuple[str, str, dict[str, float]]:
         if self._t0_ns is None:
-            return "degraded", "waiting for " + ", ".join(
-                n for n in self.s.wait_for if not self.alive.get(n)), {}
+            return (
+                "degraded",
+                "waiting for " + ", ".join(n for n in self.s.wait_for if not self.alive.get(n)),
+                {},
+            )
         return "ok", f"experiment {self.s.experiment}, seed {self.s.seed}", {}
 
     def close(self) -> None:

@@ -65,9 +65,9 @@ def solve_carry_q(sc: Scenario, model: DualArmModel | None = None) -> F:
         best: tuple[float, F] | None = None
         for k in range(24):
             half = natural + (rng.normal(0.0, 0.4, 7) if k else 0.0)
-            qs, ok, _err = solve_dual_arm_ik(model, left, right,
-                                             np.concatenate([half, half * mirror]),
-                                             max_iterations=300)
+            qs, ok, _err = solve_dual_arm_ik(
+                model, left, right, np.concatenate([half, half * mirror]), max_iterations=300
+            )
             if ok:
                 margin = float(np.min(np.minimum(qs - lo, hi - qs)))
                 if best is None or margin > best[0]:
@@ -79,18 +79,25 @@ def solve_carry_q(sc: Scenario, model: DualArmModel | None = None) -> F:
     return q.copy()
 
 
-def build_sim_backend(sc: Scenario, start_ns: int = 0,
-                      step_on_command: bool = True) -> tuple[SimArmBackend, F]:
+def build_sim_backend(
+    sc: Scenario, start_ns: int = 0, step_on_command: bool = True
+) -> tuple[SimArmBackend, F]:
     """A simulated Baxter holding the scenario's box at the carry pose; and that configuration
     (the posture the controller's null space keeps)."""
     free = free_model()
     q0 = solve_carry_q(sc, free)
     l_h, _, l_v = sc.box.size_m
     left0, right0 = build_carry_pose(sc)
-    centre = 0.5 * (left0.position_in_robot_m + right0.position_in_robot_m) - np.array([0.0, 0.0, l_v / 2])
+    centre = 0.5 * (left0.position_in_robot_m + right0.position_in_robot_m) - np.array(
+        [0.0, 0.0, l_v / 2]
+    )
     payload = build_payload_at_grasp(free, q0, sc.box.mass_kg, centre)
-    backend = SimArmBackend(attach_payload(free, payload), q0,
-                            dt_s=1.0 / sc.timing.control_rate_hz,
-                            box=SimBox(sc.box.mass_kg, centre, width_m=l_h),
-                            step_on_command=step_on_command, start_ns=start_ns)
+    backend = SimArmBackend(
+        attach_payload(free, payload),
+        q0,
+        dt_s=1.0 / sc.timing.control_rate_hz,
+        box=SimBox(sc.box.mass_kg, centre, width_m=l_h),
+        step_on_command=step_on_command,
+        start_ns=start_ns,
+    )
     return backend, q0

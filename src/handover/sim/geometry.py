@@ -14,13 +14,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
-    "points_inside",
     "Boxes",
     "Capsules",
     "RayHits",
     "cast_rays",
-    "segment_capsule_hits",
+    "points_inside",
     "segment_box_hits",
+    "segment_capsule_hits",
 ]
 
 F = NDArray[np.float64]
@@ -60,8 +60,9 @@ class RayHits:
     first_hit_m: F  # (R,) distance from the origin to the first contact (inf if none)
 
 
-def segment_capsule_hits(origin: F, targets: F, caps: Capsules, ignore: NDArray[np.bool_] | None,
-                         end_margin_m: float) -> F:
+def segment_capsule_hits(
+    origin: F, targets: F, caps: Capsules, ignore: NDArray[np.bool_] | None, end_margin_m: float
+) -> F:
     """Distance along each ray (origin→target) to the closest approach inside a capsule.
 
     Returns (R,) distances (inf where no capsule is touched before ``target − end_margin``).
@@ -89,8 +90,9 @@ def segment_capsule_hits(origin: F, targets: F, caps: Capsules, ignore: NDArray[
     with np.errstate(divide="ignore", invalid="ignore"):
         s = np.where(denom > 1e-12, np.clip((b * f - c * e) / denom, 0.0, 1.0), 0.0)
         t = np.where(e > 1e-12, (b * s + f) / e, 0.0)
-        s = np.where(t < 0.0, np.clip(-c / a, 0.0, 1.0),
-                     np.where(t > 1.0, np.clip((b - c) / a, 0.0, 1.0), s))
+        s = np.where(
+            t < 0.0, np.clip(-c / a, 0.0, 1.0), np.where(t > 1.0, np.clip((b - c) / a, 0.0, 1.0), s)
+        )
     t = np.clip(t, 0.0, 1.0)
     # |r + s d1 − t d2|² expanded in the dot products above
     dist2 = rr + s * s * a + t * t * e + 2.0 * s * c - 2.0 * t * f - 2.0 * s * t * b
@@ -127,8 +129,14 @@ def segment_box_hits(origin: F, targets: F, boxes: Boxes, end_margin_m: float) -
     return entry.min(axis=0)  # type: ignore[no-any-return]
 
 
-def cast_rays(origin: F, targets: F, caps: Capsules, boxes: Boxes,
-              ignore: NDArray[np.bool_] | None = None, end_margin_m: float = 0.0) -> RayHits:
+def cast_rays(
+    origin: F,
+    targets: F,
+    caps: Capsules,
+    boxes: Boxes,
+    ignore: NDArray[np.bool_] | None = None,
+    end_margin_m: float = 0.0,
+) -> RayHits:
     """Which segments origin→target are blocked, and at what depth the first occluder is."""
     hc = segment_capsule_hits(origin, targets, caps, ignore, end_margin_m)
     hb = segment_box_hits(origin, targets, boxes, end_margin_m)

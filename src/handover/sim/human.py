@@ -17,7 +17,6 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 from handover.k4abt import NUM_JOINTS, Joint
 from handover.sim.quat import quat_from_matrices_wxyz
@@ -67,8 +66,9 @@ class ReceiverDraw:
     move_delta_m: tuple[float, float, float]
 
 
-def draw_receiver(sc: Scenario, experiment: int, feet_x_m: float,
-                  rng: np.random.Generator) -> ReceiverDraw:
+def draw_receiver(
+    sc: Scenario, experiment: int, feet_x_m: float, rng: np.random.Generator
+) -> ReceiverDraw:
     r = sc.receiver
     exp = sc.experiment(experiment)
     mv = sc.move
@@ -79,32 +79,51 @@ def draw_receiver(sc: Scenario, experiment: int, feet_x_m: float,
         float(rng.choice([-1.0, 1.0])) * _u(rng, mv.dz_m),
     )
     return ReceiverDraw(
-        height_m=_u(rng, r.height_m), step_height_m=_u(rng, r.step_height_m), feet_x_m=feet_x_m,
-        hands_height_m=_u(rng, exp.hands_height_m), hands_reach_m=_u(rng, r.hands_reach_m),
-        hands_spacing_m=_u(rng, r.hands_spacing_m), hands_lateral_m=_u(rng, r.hands_lateral_offset_m),
-        hands_yaw_rad=_u(rng, r.hands_yaw_rad), palm=exp.palm,
+        height_m=_u(rng, r.height_m),
+        step_height_m=_u(rng, r.step_height_m),
+        feet_x_m=feet_x_m,
+        hands_height_m=_u(rng, exp.hands_height_m),
+        hands_reach_m=_u(rng, r.hands_reach_m),
+        hands_spacing_m=_u(rng, r.hands_spacing_m),
+        hands_lateral_m=_u(rng, r.hands_lateral_offset_m),
+        hands_yaw_rad=_u(rng, r.hands_yaw_rad),
+        palm=exp.palm,
         sway_amp_m=(_u(rng, r.sway_amplitude_m), _u(rng, r.sway_amplitude_m)),
         sway_freq_hz=(_u(rng, r.sway_frequency_hz), _u(rng, r.sway_frequency_hz)),
         sway_phase=(float(rng.uniform(0, 2 * np.pi)), float(rng.uniform(0, 2 * np.pi))),
-        tremor_amp_m=r.tremor_amplitude_m, tremor_freq_hz=_u(rng, r.tremor_frequency_hz),
+        tremor_amp_m=r.tremor_amplitude_m,
+        tremor_freq_hz=_u(rng, r.tremor_frequency_hz),
         tremor_phase=tuple(float(x) for x in rng.uniform(0, 2 * np.pi, 3)),  # type: ignore[arg-type]
         # three sinusoids per axis with equal share of the variance: std = A·sqrt(3/2)
-        wander_amp_m=tuple(tuple(float(x) for x in row) for row in
-                           np.full((3, 3), r.hand_wander_amplitude_m * np.sqrt(2.0 / 3.0))),
-        wander_freq_hz=tuple(tuple(float(x) for x in row) for row in
-                             rng.uniform(r.hand_wander_frequency_hz.lo, r.hand_wander_frequency_hz.hi, (3, 3))),
-        wander_phase=tuple(tuple(float(x) for x in row) for row in rng.uniform(0, 2 * np.pi, (3, 3))),
+        wander_amp_m=tuple(
+            tuple(float(x) for x in row)
+            for row in np.full((3, 3), r.hand_wander_amplitude_m * np.sqrt(2.0 / 3.0))
+        ),
+        wander_freq_hz=tuple(
+            tuple(float(x) for x in row)
+            for row in rng.uniform(
+                r.hand_wander_frequency_hz.lo, r.hand_wander_frequency_hz.hi, (3, 3)
+            )
+        ),
+        wander_phase=tuple(
+            tuple(float(x) for x in row) for row in rng.uniform(0, 2 * np.pi, (3, 3))
+        ),
         raise_s=r.raise_s,
-        move_after_s=move_after, move_duration_s=_u(rng, mv.duration_s),
+        move_after_s=move_after,
+        move_duration_s=_u(rng, mv.duration_s),
         move_delta_m=delta,
     )
 
 
 def _cross(a: F, b: F) -> F:
     """Row-wise cross product without np.cross's axis juggling (hot path)."""
-    return np.column_stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
-                            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
-                            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]])
+    return np.column_stack(
+        [
+            a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
+            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
+        ]
+    )
 
 
 def _two_link_elbow(shoulder: F, wrist: F, l1: float, l2: float, outward: F) -> F:
@@ -126,35 +145,59 @@ def _two_link_elbow(shoulder: F, wrist: F, l1: float, l2: float, outward: F) -> 
 
 # (joint, height/H, left/H, forward/H) on the (possibly leaning) trunk, and on the legs.
 _TRUNK = (
-    (Joint.PELVIS, 0.530, 0.0, 0.0), (Joint.SPINE_NAVEL, 0.600, 0.0, 0.0),
-    (Joint.SPINE_CHEST, 0.720, 0.0, 0.0), (Joint.NECK, 0.840, 0.0, 0.0),
-    (Joint.HEAD, 0.920, 0.0, 0.01), (Joint.NOSE, 0.925, 0.0, 0.06),
-    (Joint.EYE_LEFT, 0.940, 0.018, 0.05), (Joint.EYE_RIGHT, 0.940, -0.018, 0.05),
-    (Joint.EAR_LEFT, 0.930, 0.045, 0.0), (Joint.EAR_RIGHT, 0.930, -0.045, 0.0),
-    (Joint.CLAVICLE_LEFT, 0.820, 0.045, 0.0), (Joint.CLAVICLE_RIGHT, 0.820, -0.045, 0.0),
-    (Joint.SHOULDER_LEFT, 0.818, 0.129, 0.0), (Joint.SHOULDER_RIGHT, 0.818, -0.129, 0.0),
+    (Joint.PELVIS, 0.530, 0.0, 0.0),
+    (Joint.SPINE_NAVEL, 0.600, 0.0, 0.0),
+    (Joint.SPINE_CHEST, 0.720, 0.0, 0.0),
+    (Joint.NECK, 0.840, 0.0, 0.0),
+    (Joint.HEAD, 0.920, 0.0, 0.01),
+    (Joint.NOSE, 0.925, 0.0, 0.06),
+    (Joint.EYE_LEFT, 0.940, 0.018, 0.05),
+    (Joint.EYE_RIGHT, 0.940, -0.018, 0.05),
+    (Joint.EAR_LEFT, 0.930, 0.045, 0.0),
+    (Joint.EAR_RIGHT, 0.930, -0.045, 0.0),
+    (Joint.CLAVICLE_LEFT, 0.820, 0.045, 0.0),
+    (Joint.CLAVICLE_RIGHT, 0.820, -0.045, 0.0),
+    (Joint.SHOULDER_LEFT, 0.818, 0.129, 0.0),
+    (Joint.SHOULDER_RIGHT, 0.818, -0.129, 0.0),
 )
 _LEGS = tuple(
     (Joint[f"{name}_{side}"], h, sign * 0.095, fw)
     for side, sign in (("LEFT", 1.0), ("RIGHT", -1.0))
-    for name, h, fw in (("HIP", 0.530, 0.0), ("KNEE", 0.285, 0.01), ("ANKLE", 0.039, 0.0),
-                        ("FOOT", 0.0, 0.09))
+    for name, h, fw in (
+        ("HIP", 0.530, 0.0),
+        ("KNEE", 0.285, 0.01),
+        ("ANKLE", 0.039, 0.0),
+        ("FOOT", 0.0, 0.09),
+    )
 )
 _TRUNK_IDX = np.array([int(j) for j, *_ in _TRUNK])
 _TRUNK_COEF = np.array([c for _, *c in _TRUNK])
 _LEG_IDX = np.array([int(j) for j, *_ in _LEGS])
 _LEG_COEF = np.array([c for _, *c in _LEGS])
-_ARM_L = tuple(int(Joint[f"{n}_LEFT"]) for n in ("SHOULDER", "ELBOW", "WRIST", "HAND", "HANDTIP", "THUMB"))
-_ARM_R = tuple(int(Joint[f"{n}_RIGHT"]) for n in ("SHOULDER", "ELBOW", "WRIST", "HAND", "HANDTIP", "THUMB"))
+_ARM_L = tuple(
+    int(Joint[f"{n}_LEFT"]) for n in ("SHOULDER", "ELBOW", "WRIST", "HAND", "HANDTIP", "THUMB")
+)
+_ARM_R = tuple(
+    int(Joint[f"{n}_RIGHT"]) for n in ("SHOULDER", "ELBOW", "WRIST", "HAND", "HANDTIP", "THUMB")
+)
 
 _CHAIN: dict[Joint, Joint] = {
-    Joint.PELVIS: Joint.SPINE_NAVEL, Joint.SPINE_NAVEL: Joint.SPINE_CHEST,
-    Joint.SPINE_CHEST: Joint.NECK, Joint.NECK: Joint.HEAD,
+    Joint.PELVIS: Joint.SPINE_NAVEL,
+    Joint.SPINE_NAVEL: Joint.SPINE_CHEST,
+    Joint.SPINE_CHEST: Joint.NECK,
+    Joint.NECK: Joint.HEAD,
 }
 for _s in ("LEFT", "RIGHT"):
-    for _a, _b in (("CLAVICLE", "SHOULDER"), ("SHOULDER", "ELBOW"), ("ELBOW", "WRIST"),
-                   ("WRIST", "HAND"), ("HAND", "HANDTIP"), ("HIP", "KNEE"), ("KNEE", "ANKLE"),
-                   ("ANKLE", "FOOT")):
+    for _a, _b in (
+        ("CLAVICLE", "SHOULDER"),
+        ("SHOULDER", "ELBOW"),
+        ("ELBOW", "WRIST"),
+        ("WRIST", "HAND"),
+        ("HAND", "HANDTIP"),
+        ("HIP", "KNEE"),
+        ("KNEE", "ANKLE"),
+        ("ANKLE", "FOOT"),
+    ):
         _CHAIN[Joint[f"{_a}_{_s}"]] = Joint[f"{_b}_{_s}"]
 
 
@@ -181,11 +224,13 @@ class ReceiverModel:
         self.handover_start_s: float | None = None
         # hands centre in place (world) before sway and the mid-way move
         shoulder_z = self.s + 0.818 * H
-        self.hands_centre0 = np.array([
-            draw.feet_x_m - draw.hands_reach_m,  # reach forward from the shoulders' plane
-            draw.hands_lateral_m,
-            draw.hands_height_m,
-        ])
+        self.hands_centre0 = np.array(
+            [
+                draw.feet_x_m - draw.hands_reach_m,  # reach forward from the shoulders' plane
+                draw.hands_lateral_m,
+                draw.hands_height_m,
+            ]
+        )
         self._shoulder_z = shoulder_z
 
     # -- the hands' programme ---------------------------------------------------------------
@@ -237,7 +282,7 @@ class ReceiverModel:
     # -- the body -------------------------------------------------------------------------------
     def joints(self, t_s: float) -> tuple[F, F]:
         """(32, 3) positions and (32, 4) wxyz orientations in the world frame."""
-        H, s = self.H, self.s
+        H = self.H
         P = np.zeros((NUM_JOINTS, 3))
         sway = self._sway(t_s)
         base = self.feet + sway
@@ -266,13 +311,23 @@ class ReceiverModel:
         f_t = c * f - sn * up
 
         # trunk and head joints (leaned), legs (not leaned): precomputed coefficient tables
-        P[_TRUNK_IDX] = (pelvis + np.outer((_TRUNK_COEF[:, 0] - 0.530) * H, up_t)
-                         + np.outer(_TRUNK_COEF[:, 1] * H, lft) + np.outer(_TRUNK_COEF[:, 2] * H, f_t))
-        P[_LEG_IDX] = (base + np.outer(_LEG_COEF[:, 0] * H, up) + np.outer(_LEG_COEF[:, 1] * H, lft)
-                       + np.outer(_LEG_COEF[:, 2] * H, f))
+        P[_TRUNK_IDX] = (
+            pelvis
+            + np.outer((_TRUNK_COEF[:, 0] - 0.530) * H, up_t)
+            + np.outer(_TRUNK_COEF[:, 1] * H, lft)
+            + np.outer(_TRUNK_COEF[:, 2] * H, f_t)
+        )
+        P[_LEG_IDX] = (
+            base
+            + np.outer(_LEG_COEF[:, 0] * H, up)
+            + np.outer(_LEG_COEF[:, 1] * H, lft)
+            + np.outer(_LEG_COEF[:, 2] * H, f)
+        )
         lh = self.l_hand
-        for sign, hand, (j_sh, j_el, j_wr, j_ha, j_tip, j_th) in ((1.0, hand_l, _ARM_L),
-                                                                 (-1.0, hand_r, _ARM_R)):
+        for sign, hand, (j_sh, j_el, j_wr, j_ha, j_tip, j_th) in (
+            (1.0, hand_l, _ARM_L),
+            (-1.0, hand_r, _ARM_R),
+        ):
             outward = lft * sign
             # palm normal down (palms down) or up: thumb medial for palms down, lateral for up
             thumb_dir = -outward if self.d.palm == "down" else outward

@@ -89,9 +89,14 @@ class HandoverResult:
 
     def as_dict(self) -> dict[str, Any]:
         return {
-            "experiment": self.experiment, "seed": self.seed, "success": self.success,
-            "reason": self.reason, "duration_s": self.duration_s, "sim_time_s": self.sim_time_s,
-            "error_left_m": self.error_left_m, "error_right_m": self.error_right_m,
+            "experiment": self.experiment,
+            "seed": self.seed,
+            "success": self.success,
+            "reason": self.reason,
+            "duration_s": self.duration_s,
+            "sim_time_s": self.sim_time_s,
+            "error_left_m": self.error_left_m,
+            "error_right_m": self.error_right_m,
             "detail": self.detail,
         }
 
@@ -108,15 +113,26 @@ def build_sim_calibration(sc: Scenario, rng: np.random.Generator) -> Calibration
         Rc = dR.as_matrix() @ R
         t = np.array(s.position_in_robot_m) + rng.normal(0.0, ce.translation_sigma_m, 3)
         x, y, z, w = Rotation.from_matrix(Rc).as_quat()
-        sensors.append(SensorCalibration(sensor_id=s.sensor_id, position_in_robot_m=t,
-                                         orientation_in_robot_wxyz=np.array([w, x, y, z]),
-                                         method="scenario"))
-    return Calibration(calibration_id="sim", created_ns=0, reference_sensor=sc.sensors[0].sensor_id,
-                       sensors=tuple(sensors), note="true mounts with drawn calibration error")
+        sensors.append(
+            SensorCalibration(
+                sensor_id=s.sensor_id,
+                position_in_robot_m=t,
+                orientation_in_robot_wxyz=np.array([w, x, y, z]),
+                method="scenario",
+            )
+        )
+    return Calibration(
+        calibration_id="sim",
+        created_ns=0,
+        reference_sensor=sc.sensors[0].sensor_id,
+        sensors=tuple(sensors),
+        note="true mounts with drawn calibration error",
+    )
 
 
-def run_handover(sc: Scenario, experiment: int, seed: int, settings: SimSettings,
-                 trace: bool = False) -> HandoverResult:
+def run_handover(
+    sc: Scenario, experiment: int, seed: int, settings: SimSettings, trace: bool = False
+) -> HandoverResult:
     world = World(sc, experiment, seed)
     sc.experiment(experiment)
     l_h, _, l_v = sc.box.size_m
@@ -128,11 +144,15 @@ def run_handover(sc: Scenario, experiment: int, seed: int, settings: SimSettings
     calibration = build_sim_calibration(sc, world.rng_calibration)
     fusion = FusionEngine(sc.sensor_ids, calibration, settings.fusion)
     planner = HandoverPlanner(settings.planner)
-    sensors = [SensorModel(s, world.sensor_rngs[i], sc.receiver.hand_radius_m)
-               for i, s in enumerate(sc.sensors)]
+    sensors = [
+        SensorModel(s, world.sensor_rngs[i], sc.receiver.hand_radius_m)
+        for i, s in enumerate(sc.sensors)
+    ]
     trng = world.rng_timing
     next_capture = [float(trng.uniform(0.0, 1.0 / s.rate_hz)) for s in sc.sensors]
-    clock_offset = [float(trng.uniform(s.clock_offset_s.lo, s.clock_offset_s.hi)) for s in sc.sensors]
+    clock_offset = [
+        float(trng.uniform(s.clock_offset_s.lo, s.clock_offset_s.hi)) for s in sc.sensors
+    ]
     in_flight: list[tuple[float, int, Any]] = []  # (arrival time, sensor index, frame)
 
     tr = Trace() if trace else None
@@ -155,16 +175,26 @@ def run_handover(sc: Scenario, experiment: int, seed: int, settings: SimSettings
     result: HandoverResult | None = None
     base_seq = 0
     # The carry pose is reached when the approach starts; allow the approach its own budget.
-    approach_budget_s = sc.timing.pickup_s + 2.0 * (
-        sc.robot.start_distance_m.hi / sc.robot.base_speed_m_s
-        + sc.robot.base_speed_m_s / sc.robot.base_accel_m_s2) + 5.0
+    approach_budget_s = (
+        sc.timing.pickup_s
+        + 2.0
+        * (
+            sc.robot.start_distance_m.hi / sc.robot.base_speed_m_s
+            + sc.robot.base_speed_m_s / sc.robot.base_accel_m_s2
+        )
+        + 5.0
+    )
     while result is None:
         t = k * dt
-        now_ns = int(round(t * 1e9))
+        now_ns = round(t * 1e9)
         # -- world: base and arms ----------------------------------------------------------
         world.base.step(dt)
-        if handover_start is None and planner.state not in ("initialise", "pick_up") and \
-                world.base.goal_id > 0 and world.base.reached_id == world.base.goal_id:
+        if (
+            handover_start is None
+            and planner.state not in ("initialise", "pick_up")
+            and world.base.goal_id > 0
+            and world.base.reached_id == world.base.goal_id
+        ):
             handover_start = t
             world.receiver.start_handover(t)
         # -- sensors ---------------------------------------------------------------------
@@ -176,19 +206,24 @@ def run_handover(sc: Scenario, experiment: int, seed: int, settings: SimSettings
                     continue
                 segs = arm_segments_in_robot(backend.model, seg_data, backend.read().q_rad)
                 gl, gr = backend.gripper_poses()
-                world.set_arms(segs, (np.asarray(gl.translation), np.asarray(gr.translation))
-                               if backend.payload is not None else None)
+                world.set_arms(
+                    segs,
+                    (np.asarray(gl.translation), np.asarray(gr.translation))
+                    if backend.payload is not None
+                    else None,
+                )
                 joints, orient = world.receiver.joints(tc)
                 caps_env, boxes = world.occluders()
                 body = body_capsules(joints, world.body_radii)
                 model_s = sensors[i]
                 pose = model_s.pose_in_world(world.base.pose, world.base_height_m)
-                host_ns = int(round((tc + clock_offset[i]) * 1e9))
+                host_ns = round((tc + clock_offset[i]) * 1e9)
                 frame = model_s.capture(tc, host_ns, pose, joints, orient, body, caps_env, boxes)
                 if tr is not None:
                     vis = model_s.last_visibility
-                    tr.visibility.append((tc, s.sensor_id, float(vis[8]), float(vis[15]),
-                                          frame.body is not None))
+                    tr.visibility.append(
+                        (tc, s.sensor_id, float(vis[8]), float(vis[15]), frame.body is not None)
+                    )
                 arrive = tc + s.latency_s + float(trng.uniform(0.0, s.latency_jitter_s))
                 in_flight.append((arrive, i, frame))
         if in_flight:
@@ -224,21 +259,45 @@ def run_handover(sc: Scenario, experiment: int, seed: int, settings: SimSettings
                 if last_state == "release" and world.box_held:
                     gl, gr = backend.gripper_poses()
                     tl, trh = world.true_hands_in_robot(t)
-                    j = judge_delivery((np.asarray(gl.translation), np.asarray(gr.translation)),
-                                       (tl, trh), world.receiver.true_palm_mode(), planner._mode,
-                                       l_h, l_v, settings.planner.offset_m, sc.judge.tolerance_m)
+                    j = judge_delivery(
+                        (np.asarray(gl.translation), np.asarray(gr.translation)),
+                        (tl, trh),
+                        world.receiver.true_palm_mode(),
+                        planner._mode,
+                        l_h,
+                        l_v,
+                        settings.planner.offset_m,
+                        sc.judge.tolerance_m,
+                    )
                     world.release_box()
                     dur = t - handover_start if handover_start is not None else None
-                    result = HandoverResult(experiment, seed, j.success, j.reason, dur, t,
-                                            j.error_left_m, j.error_right_m, j.detail)
+                    result = HandoverResult(
+                        experiment,
+                        seed,
+                        j.success,
+                        j.reason,
+                        dur,
+                        t,
+                        j.error_left_m,
+                        j.error_right_m,
+                        j.detail,
+                    )
                     break
                 if last_state == "aborted":
-                    result = HandoverResult(experiment, seed, False, "safety_stop", None, t,
-                                            detail=planner.reason)
+                    result = HandoverResult(
+                        experiment, seed, False, "safety_stop", None, t, detail=planner.reason
+                    )
                     break
             if arm_state.status in ("estop", "fault"):
-                result = HandoverResult(experiment, seed, False, "safety_stop", None, t,
-                                        detail=f"arm {arm_state.status}")
+                result = HandoverResult(
+                    experiment,
+                    seed,
+                    False,
+                    "safety_stop",
+                    None,
+                    t,
+                    detail=f"arm {arm_state.status}",
+                )
                 break
         # -- arm control at 1 kHz --------------------------------------------------------
         if k % planner_every == 0:
@@ -252,16 +311,35 @@ def run_handover(sc: Scenario, experiment: int, seed: int, settings: SimSettings
             loop.tick(now_ns)
         k += 1
         if handover_start is None and t > approach_budget_s:
-            result = HandoverResult(experiment, seed, False, "approach_failed", None, t,
-                                    detail=f"planner stuck in {planner.state}")
+            result = HandoverResult(
+                experiment,
+                seed,
+                False,
+                "approach_failed",
+                None,
+                t,
+                detail=f"planner stuck in {planner.state}",
+            )
         elif handover_start is not None and t - handover_start > limit:
-            reason = "timeout_tracking_lost" if planner.state == "return_to_base" else \
-                "timeout_not_converged"
-            result = HandoverResult(experiment, seed, False, reason, None, t,
-                                    detail=f"state {planner.state}, delivery error "
-                                           f"{planner.delivery_error_m * 100:.1f} cm")
+            reason = (
+                "timeout_tracking_lost"
+                if planner.state == "return_to_base"
+                else "timeout_not_converged"
+            )
+            result = HandoverResult(
+                experiment,
+                seed,
+                False,
+                reason,
+                None,
+                t,
+                detail=f"state {planner.state}, delivery error "
+                f"{planner.delivery_error_m * 100:.1f} cm",
+            )
     result.events = events
-    result.counters = dict(fusion.counters) | {f"safety_{k_}": v for k_, v in loop.governor.counts.items() if v}
+    result.counters = dict(fusion.counters) | {
+        f"safety_{k_}": v for k_, v in loop.governor.counts.items() if v
+    }
     result.trace = tr
     return result
 
@@ -272,8 +350,10 @@ def _trace_fusion(tr: Trace, t: float, out: FusedHands, world: World, fusion: Fu
     tr.weights_left.append(np.asarray(out.left.weights).copy())
     tl, _ = world.true_hands_in_robot(t)
     tr.true_left.append(tl)
-    for f in fusion._fronts:  # noqa: SLF001 - tracing reads the per-sensor views
-        v = f.views["left"]
-        tr.sensor_hand[f.sensor_id].append(
-            v.position_in_robot_m.copy() if v.position_in_robot_m is not None else np.full(3, math.nan))
-        tr.sensor_weight[f.sensor_id].append(v.weight)
+    for sid, v in fusion.sensor_views("left").items():
+        tr.sensor_hand[sid].append(
+            v.position_in_robot_m.copy()
+            if v.position_in_robot_m is not None
+            else np.full(3, math.nan)
+        )
+        tr.sensor_weight[sid].append(v.weight)

@@ -4,7 +4,7 @@ vs current gripper with a mid-way move) and per-experiment success bars (Table I
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -15,10 +15,10 @@ from handover.sim.table1 import PAPER_TABLE1, seed_for
 if TYPE_CHECKING:
     from handover.sim.table1 import Table1
 
-__all__ = ["plot_fig10", "plot_fig8", "plot_success_bars", "write_plots"]
+__all__ = ["plot_fig8", "plot_fig10", "plot_success_bars", "write_plots"]
 
 
-def _plt():  # type: ignore[no-untyped-def]
+def _plt() -> Any:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -98,8 +98,9 @@ def plot_success_bars(t: Table1, path: Path) -> Path:
     return path
 
 
-def _find_trace(t: Table1, experiment: int, method: str, want_occlusion: bool, seed: int
-                ) -> tuple[Trace, int]:
+def _find_trace(
+    t: Table1, experiment: int, method: str, want_occlusion: bool, seed: int
+) -> tuple[Trace, int]:
     """A successful traced run of ``method`` (preferring one where a sensor's weight drops)."""
     best: tuple[Trace, int] | None = None
     for rep in range(min(t.reps, 10)):
@@ -117,8 +118,13 @@ def _find_trace(t: Table1, experiment: int, method: str, want_occlusion: bool, s
         elif not want_occlusion:
             return r.trace, s
     if best is None:
-        r = run_handover(t.scenario, experiment, seed_for(seed, experiment, 0),
-                         SimSettings(fusion=FusionParams(method=method)), trace=True)
+        r = run_handover(
+            t.scenario,
+            experiment,
+            seed_for(seed, experiment, 0),
+            SimSettings(fusion=FusionParams(method=method)),
+            trace=True,
+        )
         assert r.trace is not None
         return r.trace, r.seed
     return best
@@ -128,13 +134,27 @@ def write_plots(t: Table1, out: Path, seed: int = 0) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     written = [plot_success_bars(t, out / "success_bars.png")]
     exps = sorted({e for _, e in t.cells})
-    method = "weighted" if any(m == "weighted" for m, _ in t.cells) else sorted({m for m, _ in t.cells})[0]
+    method = (
+        "weighted"
+        if any(m == "weighted" for m, _ in t.cells)
+        else sorted({m for m, _ in t.cells})[0]
+    )
     if 1 in exps:
         tr, s = _find_trace(t, 1, method, True, seed)
-        written.append(plot_fig8(tr, out / "fig8_weights.png",
-                                 f"Fig. 8: left hand by sensor, fused ({method}), weights (Exp-1, seed {s})"))
+        written.append(
+            plot_fig8(
+                tr,
+                out / "fig8_weights.png",
+                f"Fig. 8: left hand by sensor, fused ({method}), weights (Exp-1, seed {s})",
+            )
+        )
     if 3 in exps:
         tr, s = _find_trace(t, 3, method, False, seed)
-        written.append(plot_fig10(tr, out / "fig10_move.png",
-                                  f"Fig. 10: left gripper desired vs current, Exp-3 ({method}, seed {s})"))
+        written.append(
+            plot_fig10(
+                tr,
+                out / "fig10_move.png",
+                f"Fig. 10: left gripper desired vs current, Exp-3 ({method}, seed {s})",
+            )
+        )
     return written

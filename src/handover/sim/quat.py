@@ -22,7 +22,12 @@ def quat_from_matrices_wxyz(R: F) -> F:
     k = np.argmax(cand, axis=1)
     q = np.empty((R.shape[0], 4))
     # k = 0: w largest
-    s = np.sqrt(np.maximum(1.0 + np.choose(k, [tr, 2 * m00 - tr, 2 * m11 - tr, 2 * m22 - tr]), 1e-12)) * 2
+    s = (
+        np.sqrt(
+            np.maximum(1.0 + np.choose(k, [tr, 2 * m00 - tr, 2 * m11 - tr, 2 * m22 - tr]), 1e-12)
+        )
+        * 2
+    )
     w0 = 0.25 * s
     r21, r12 = R[:, 2, 1], R[:, 1, 2]
     r02, r20 = R[:, 0, 2], R[:, 2, 0]
@@ -40,9 +45,12 @@ def quat_multiply_wxyz(a: F, b: F) -> F:
     """Hamilton product a ⊗ b, broadcasting over leading axes."""
     aw, ax, ay, az = np.moveaxis(a, -1, 0)
     bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack([
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ], axis=-1)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )

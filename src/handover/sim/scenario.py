@@ -249,7 +249,8 @@ class Scenario(_Spec):
         except KeyError:
             raise ValueError(
                 f"experiment {n} is not in scenario {self.name!r}; it defines "
-                f"{', '.join(sorted(self.experiments))}") from None
+                f"{', '.join(sorted(self.experiments))}"
+            ) from None
 
     @property
     def sensor_ids(self) -> tuple[str, ...]:
@@ -270,8 +271,10 @@ def load_scenario(source: str | Path = "default") -> Scenario:
     else:
         path = Path(src)
         if not path.is_file():
-            raise ConfigError(f"{src!r}: no such scenario file; packaged scenarios: "
-                              f"{', '.join(packaged_scenarios())}")
+            raise ConfigError(
+                f"{src!r}: no such scenario file; packaged scenarios: "
+                f"{', '.join(packaged_scenarios())}"
+            )
         text = path.read_text()
         label = str(path)
     try:

@@ -45,11 +45,27 @@ __all__ = [
 
 F = NDArray[np.float64]
 
-TORSO_JOINTS = (Joint.PELVIS, Joint.SPINE_NAVEL, Joint.SPINE_CHEST, Joint.NECK,
-                Joint.SHOULDER_LEFT, Joint.SHOULDER_RIGHT, Joint.HIP_LEFT, Joint.HIP_RIGHT,
-                Joint.HEAD)
-HAND_LIKE = (Joint.WRIST_LEFT, Joint.HAND_LEFT, Joint.HANDTIP_LEFT, Joint.THUMB_LEFT,
-             Joint.WRIST_RIGHT, Joint.HAND_RIGHT, Joint.HANDTIP_RIGHT, Joint.THUMB_RIGHT)
+TORSO_JOINTS = (
+    Joint.PELVIS,
+    Joint.SPINE_NAVEL,
+    Joint.SPINE_CHEST,
+    Joint.NECK,
+    Joint.SHOULDER_LEFT,
+    Joint.SHOULDER_RIGHT,
+    Joint.HIP_LEFT,
+    Joint.HIP_RIGHT,
+    Joint.HEAD,
+)
+HAND_LIKE = (
+    Joint.WRIST_LEFT,
+    Joint.HAND_LEFT,
+    Joint.HANDTIP_LEFT,
+    Joint.THUMB_LEFT,
+    Joint.WRIST_RIGHT,
+    Joint.HAND_RIGHT,
+    Joint.HANDTIP_RIGHT,
+    Joint.THUMB_RIGHT,
+)
 
 #: (from joint, to joint, radius attribute of ReceiverSpec) for self-occlusion.
 BODY_CAPSULES: tuple[tuple[Joint, Joint, str], ...] = (
@@ -70,11 +86,25 @@ _OWN: dict[int, set[int]] = {}
 for _ci, (_a, _b, _) in enumerate(BODY_CAPSULES):
     for _j in (_a, _b):
         _OWN.setdefault(int(_j), set()).add(_ci)
-for _j in (Joint.SPINE_NAVEL, Joint.SPINE_CHEST, Joint.CLAVICLE_LEFT, Joint.CLAVICLE_RIGHT,
-           Joint.HIP_LEFT, Joint.HIP_RIGHT, Joint.SHOULDER_LEFT, Joint.SHOULDER_RIGHT):
+for _j in (
+    Joint.SPINE_NAVEL,
+    Joint.SPINE_CHEST,
+    Joint.CLAVICLE_LEFT,
+    Joint.CLAVICLE_RIGHT,
+    Joint.HIP_LEFT,
+    Joint.HIP_RIGHT,
+    Joint.SHOULDER_LEFT,
+    Joint.SHOULDER_RIGHT,
+):
     _OWN.setdefault(int(_j), set()).add(0)
-for _j in (Joint.NOSE, Joint.EYE_LEFT, Joint.EYE_RIGHT, Joint.EAR_LEFT, Joint.EAR_RIGHT,
-           Joint.NECK):
+for _j in (
+    Joint.NOSE,
+    Joint.EYE_LEFT,
+    Joint.EYE_RIGHT,
+    Joint.EAR_LEFT,
+    Joint.EAR_RIGHT,
+    Joint.NECK,
+):
     _OWN.setdefault(int(_j), set()).add(1)
 # A hand is attached to its forearm: the forearm's end cap at the wrist is not in front of it.
 for _side, _fore in (("LEFT", 4), ("RIGHT", 5)):
@@ -153,14 +183,15 @@ class SensorModel:
     def pose_in_world(self, base_pose: F, base_height_m: float) -> SensorPose:
         x, y, yaw = base_pose
         Rz = Rotation.from_euler("z", yaw).as_matrix()
-        return SensorPose(Rz @ self.base_R_cam,
-                          np.array([x, y, base_height_m]) + Rz @ self.base_p_cam)
+        return SensorPose(
+            Rz @ self.base_R_cam, np.array([x, y, base_height_m]) + Rz @ self.base_p_cam
+        )
 
     # -- visibility ---------------------------------------------------------------------------
     def _targets(self, pose: SensorPose, joints_world: F) -> F:
         """Joint centres, then rim points of each hand-like joint's silhouette disk."""
         if len(self._rim) == 0:
-            return joints_world[self._traced]
+            return joints_world[self._traced]  # type: ignore[no-any-return]
         c = joints_world[self._hand_like]
         u = c - pose.position_m
         u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-9)
@@ -168,16 +199,29 @@ class SensorModel:
         e1 = np.column_stack([u[:, 1], -u[:, 0], np.zeros(len(u))])
         n1 = np.sqrt(e1[:, 0] ** 2 + e1[:, 1] ** 2)[:, None]
         e1 = np.where(n1 > 1e-6, e1 / np.maximum(n1, 1e-9), np.array([1.0, 0.0, 0.0]))
-        e2 = np.column_stack([u[:, 1] * e1[:, 2] - u[:, 2] * e1[:, 1],
-                              u[:, 2] * e1[:, 0] - u[:, 0] * e1[:, 2],
-                              u[:, 0] * e1[:, 1] - u[:, 1] * e1[:, 0]])
+        e2 = np.column_stack(
+            [
+                u[:, 1] * e1[:, 2] - u[:, 2] * e1[:, 1],
+                u[:, 2] * e1[:, 0] - u[:, 0] * e1[:, 2],
+                u[:, 0] * e1[:, 1] - u[:, 1] * e1[:, 0],
+            ]
+        )
         r = self.hand_radius_m
-        rim = (c[:, None, :] + r * (self._rim[None, :, 0:1] * e1[:, None, :]
-                                    + self._rim[None, :, 1:2] * e2[:, None, :])).reshape(-1, 3)
+        rim = (
+            c[:, None, :]
+            + r
+            * (self._rim[None, :, 0:1] * e1[:, None, :] + self._rim[None, :, 1:2] * e2[:, None, :])
+        ).reshape(-1, 3)
         return np.vstack([joints_world[self._traced], rim])
 
-    def visibility(self, pose: SensorPose, joints_world: F, body: Capsules, occ_caps: Capsules,
-                   occ_boxes: Boxes) -> tuple[F, F, F]:
+    def visibility(
+        self,
+        pose: SensorPose,
+        joints_world: F,
+        body: Capsules,
+        occ_caps: Capsules,
+        occ_boxes: Boxes,
+    ) -> tuple[F, F, F]:
         """Visible fraction per joint, distance per joint, occluder gap per joint (m)."""
         targets = self._targets(pose, joints_world)
         th, tv = self._tan_fov
@@ -186,19 +230,28 @@ class SensorModel:
         def in_view_of(cam: F) -> tuple[NDArray[np.bool_], F]:
             z = cam[:, 2]
             d = np.linalg.norm(cam, axis=1)
-            ok = (z > 0) & (np.abs(cam[:, 0]) <= th * z) & (np.abs(cam[:, 1]) <= tv * z) & \
-                (d >= lo) & (d <= hi)
+            ok = (
+                (z > 0)
+                & (np.abs(cam[:, 0]) <= th * z)
+                & (np.abs(cam[:, 1]) <= tv * z)
+                & (d >= lo)
+                & (d <= hi)
+            )
             return ok, d
 
         in_view_all, dist_all = in_view_of(pose.to_camera(joints_world))
         in_view, dist = in_view_of(pose.to_camera(targets))
         margin = 0.02
         # one capsule pass for the arms and the body (a limb never hides its own joints)
-        caps = Capsules(np.vstack([occ_caps.a, body.a]), np.vstack([occ_caps.b, body.b]),
-                        np.concatenate([occ_caps.r, body.r]))
+        caps = Capsules(
+            np.vstack([occ_caps.a, body.a]),
+            np.vstack([occ_caps.b, body.b]),
+            np.concatenate([occ_caps.r, body.r]),
+        )
         ignore = np.hstack([np.zeros((len(targets), len(occ_caps)), dtype=bool), self._ignore_body])
-        hits = cast_rays(pose.position_m, targets, caps, occ_boxes, ignore=ignore,
-                         end_margin_m=margin)
+        hits = cast_rays(
+            pose.position_m, targets, caps, occ_boxes, ignore=ignore, end_margin_m=margin
+        )
         blocked = hits.blocked
         first = hits.first_hit_m
         # A hand resting on the box (or against a gripper) has no surface inside it: sample
@@ -209,16 +262,26 @@ class SensorModel:
         seen = (in_view & ~blocked).astype(np.float64) * counted
         n = np.bincount(self._owners, weights=counted, minlength=NUM_JOINTS)
         frac = in_view_all.astype(np.float64)  # untraced joints: field of view and range only
-        frac[self._traced] = (np.bincount(self._owners, weights=seen, minlength=NUM_JOINTS)
-                              / np.maximum(n, 1.0))[self._traced]
+        frac[self._traced] = (
+            np.bincount(self._owners, weights=seen, minlength=NUM_JOINTS) / np.maximum(n, 1.0)
+        )[self._traced]
         gap_ray = np.where(np.isfinite(first), np.maximum(dist - first, 0.0), 0.0)
         gap = np.zeros(NUM_JOINTS)
         np.maximum.at(gap, self._owners, gap_ray)
         return frac, dist_all, gap
 
     # -- one frame ------------------------------------------------------------------------------
-    def capture(self, t_s: float, host_time_ns: int, pose: SensorPose, joints_world: F,
-                orient_world: F, body: Capsules, occ_caps: Capsules, occ_boxes: Boxes) -> BodyFrame:
+    def capture(
+        self,
+        t_s: float,
+        host_time_ns: int,
+        pose: SensorPose,
+        joints_world: F,
+        orient_world: F,
+        body: Capsules,
+        occ_caps: Capsules,
+        occ_boxes: Boxes,
+    ) -> BodyFrame:
         sp, tk, nz = self.spec, self.spec.tracker, self.spec.noise
         dt = (t_s - self.t_last) if self.t_last is not None else 1.0 / sp.rate_hz
         self.t_last = t_s
@@ -227,20 +290,29 @@ class SensorModel:
         torso_frac = float(np.mean(frac[list(TORSO_JOINTS)] >= 0.5))
         self._update_tracking(t_s, torso_frac)
         self.seq += 1
-        frame_kw = dict(sensor_id=sp.sensor_id, seq=self.seq,
-                        sensor_time_ns=max(int(t_s * 1e9), 0),
-                        host_time_ns=max(host_time_ns, 0))
+        frame_kw = dict(
+            sensor_id=sp.sensor_id,
+            seq=self.seq,
+            sensor_time_ns=max(int(t_s * 1e9), 0),
+            host_time_ns=max(host_time_ns, 0),
+        )
         a = np.exp(-dt / nz.correlation_time_s)
         self.corr = a * self.corr + self.rng.normal(
-            0.0, nz.correlated_sigma_m * np.sqrt(1 - a * a), (NUM_JOINTS, 3))
+            0.0, nz.correlated_sigma_m * np.sqrt(1 - a * a), (NUM_JOINTS, 3)
+        )
         if not self.tracked:
             self.est = None
             self.out = None
-            return BodyFrame.trusted(bodies_in_view=0, body=None, **frame_kw)  # type: ignore[arg-type]
+            return BodyFrame.trusted(bodies_in_view=0, body=None, **frame_kw)
         true_cam = pose.to_camera(joints_world)
         ray = true_cam / np.maximum(np.linalg.norm(true_cam, axis=1, keepdims=True), 1e-9)
-        meas = (true_cam + self.bias_const + ray * (nz.systematic_fraction * dist)[:, None]
-                + self.corr + self.rng.normal(0.0, nz.white_sigma_m, (NUM_JOINTS, 3)))
+        meas = (
+            true_cam
+            + self.bias_const
+            + ray * (nz.systematic_fraction * dist)[:, None]
+            + self.corr
+            + self.rng.normal(0.0, nz.white_sigma_m, (NUM_JOINTS, 3))
+        )
         if self.est is None or self.out is None:
             self.est = meas.copy()
             self.out = meas.copy()
@@ -252,8 +324,9 @@ class SensorModel:
         if partial.any():
             g = np.clip(tk.follow_gain * frac[partial], 0.0, 1.0)[:, None]
             est[partial] += g * (meas[partial] - est[partial])
-            est[partial] += self.rng.normal(0.0, tk.drift_sigma_m * np.sqrt(dt),
-                                            (int(partial.sum()), 3))
+            est[partial] += self.rng.normal(
+                0.0, tk.drift_sigma_m * np.sqrt(dt), (int(partial.sum()), 3)
+            )
         out = est.copy()
         if partial.any():
             idx = np.flatnonzero(partial)
@@ -270,9 +343,13 @@ class SensorModel:
         # orientations: world → camera
         q_cam_world = quat_from_matrices_wxyz(pose.rotation.T[None])[0]
         q_wxyz = quat_multiply_wxyz(q_cam_world[None, :], orient_world)
-        body_msg = Body.trusted(body_id=1, position_in_camera_m=out.astype(np.float32),
-                        orientation_in_camera_wxyz=q_wxyz.astype(np.float32), confidence=conf)
-        return BodyFrame.trusted(bodies_in_view=1, body=body_msg, **frame_kw)  # type: ignore[arg-type]
+        body_msg = Body.trusted(
+            body_id=1,
+            position_in_camera_m=out.astype(np.float32),
+            orientation_in_camera_wxyz=q_wxyz.astype(np.float32),
+            confidence=conf,
+        )
+        return BodyFrame.trusted(bodies_in_view=1, body=body_msg, **frame_kw)
 
     def _update_tracking(self, t_s: float, torso_frac: float) -> None:
         tk = self.spec.tracker

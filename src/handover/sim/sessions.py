@@ -21,9 +21,13 @@ from handover.sim.world import World
 __all__ = ["ScriptedOcclusion", "simulate_scripted_occlusion", "simulate_tracking_session"]
 
 
-def simulate_tracking_session(sc: Scenario, seed: int, duration_s: float,
-                              motion_amplitude_m: float = 0.15,
-                              distance_m: float = 1.05) -> dict[str, list[BodyFrame]]:
+def simulate_tracking_session(
+    sc: Scenario,
+    seed: int,
+    duration_s: float,
+    motion_amplitude_m: float = 0.15,
+    distance_m: float = 1.05,
+) -> dict[str, list[BodyFrame]]:
     """Frames per sensor while the receiver, ``distance_m`` in front, moves the hands around."""
     world = World(sc, 1, seed)
     rec = world.receiver
@@ -31,8 +35,10 @@ def simulate_tracking_session(sc: Scenario, seed: int, duration_s: float,
     rec._w_amp = rec._w_amp * (motion_amplitude_m / max(sc.receiver.hand_wander_amplitude_m, 1e-9))
     world.base.pose[:] = [rec.feet[0] - distance_m, 0.0, 0.0]
     world.box_centre_world = np.array([-10.0, 0.0, 0.0])  # no box in view
-    sensors = [SensorModel(s, world.sensor_rngs[i], sc.receiver.hand_radius_m)
-               for i, s in enumerate(sc.sensors)]
+    sensors = [
+        SensorModel(s, world.sensor_rngs[i], sc.receiver.hand_radius_m)
+        for i, s in enumerate(sc.sensors)
+    ]
     out: dict[str, list[BodyFrame]] = {s.sensor_id: [] for s in sc.sensors}
     rng = world.rng_timing
     events: list[tuple[float, int, float]] = []  # (capture time, sensor index, clock offset)
@@ -46,8 +52,9 @@ def simulate_tracking_session(sc: Scenario, seed: int, duration_s: float,
         joints, orient = rec.joints(t)
         body = body_capsules(joints, world.body_radii)
         pose = sensors[i].pose_in_world(world.base.pose, world.base_height_m)
-        frame = sensors[i].capture(t, int((t + offset) * 1e9), pose, joints, orient, body,
-                                   Capsules.empty(), boxes)
+        frame = sensors[i].capture(
+            t, int((t + offset) * 1e9), pose, joints, orient, body, Capsules.empty(), boxes
+        )
         out[sc.sensors[i].sensor_id].append(frame)
     return out
 
@@ -64,9 +71,13 @@ class ScriptedOcclusion:
     occluded_interval_s: tuple[float, float]
 
 
-def simulate_scripted_occlusion(sc: Scenario, seed: int = 0, duration_s: float = 10.0,
-                                rise_s: tuple[float, float] = (2.0, 4.5),
-                                fall_s: tuple[float, float] = (7.0, 9.0)) -> ScriptedOcclusion:
+def simulate_scripted_occlusion(
+    sc: Scenario,
+    seed: int = 0,
+    duration_s: float = 10.0,
+    rise_s: tuple[float, float] = (2.0, 4.5),
+    fall_s: tuple[float, float] = (7.0, 9.0),
+) -> ScriptedOcclusion:
     """Palms-down handover geometry without the robot arm: the box slides in under the hands
     (as in Exp. 1), stays, then leaves. Deterministic for a seed."""
     from handover.sim.world import box_pose_from_grippers
@@ -75,8 +86,10 @@ def simulate_scripted_occlusion(sc: Scenario, seed: int = 0, duration_s: float =
     rec = world.receiver
     rec.start_handover(0.0)
     world.base.pose[:] = [rec.feet[0] - 1.0, 0.0, 0.0]
-    sensors = [SensorModel(s, world.sensor_rngs[i], sc.receiver.hand_radius_m)
-               for i, s in enumerate(sc.sensors)]
+    sensors = [
+        SensorModel(s, world.sensor_rngs[i], sc.receiver.hand_radius_m)
+        for i, s in enumerate(sc.sensors)
+    ]
     rng = world.rng_timing
     events: list[tuple[float, int, float, float]] = []
     for i, s in enumerate(sc.sensors):
@@ -86,7 +99,7 @@ def simulate_scripted_occlusion(sc: Scenario, seed: int = 0, duration_s: float =
             lat = s.latency_s + float(rng.uniform(0.0, s.latency_jitter_s))
             events.append((t, i, lat, float(rng.random())))
     events.sort()
-    l_h, _, l_v = sc.box.size_m
+    l_h = sc.box.size_m[0]
     out: list[tuple[float, BodyFrame]] = []
     tt, tl, trr = [], [], []
     occluded_from: float | None = None
@@ -96,20 +109,22 @@ def simulate_scripted_occlusion(sc: Scenario, seed: int = 0, duration_s: float =
         centre = world.to_robot(0.5 * (left_w + right_w))
         # the box, top at the hands' height, slides in from 0.6 m towards the robot to just
         # under the hands (eq. 16's place) and back out again (min-jerk)
-        inside = min_jerk((t - rise_s[0]) / (rise_s[1] - rise_s[0])) - \
-            min_jerk((t - fall_s[0]) / (fall_s[1] - fall_s[0]))
+        inside = min_jerk((t - rise_s[0]) / (rise_s[1] - rise_s[0])) - min_jerk(
+            (t - fall_s[0]) / (fall_s[1] - fall_s[0])
+        )
         grip = centre + np.array([-0.1 - 0.5 * (1.0 - inside), 0.0, 0.0])
         gl, gr = grip + np.array([0.0, l_h / 2, 0.0]), grip - np.array([0.0, l_h / 2, 0.0])
         c, R = box_pose_from_grippers(gl, gr, sc.box.size_m)
-        Rw, _ = world.world_T_robot()
+        Rw, _ = world.robot_pose_in_world()
         world.box_centre_world = world.to_world(c)
         world.box_rot_world = Rw @ R
         joints, orient = rec.joints(t)
         _, boxes = world.occluders()
         body = body_capsules(joints, world.body_radii)
         pose = sensors[i].pose_in_world(world.base.pose, world.base_height_m)
-        frame = sensors[i].capture(t, int(t * 1e9), pose, joints, orient, body,
-                                   Capsules.empty(), boxes)
+        frame = sensors[i].capture(
+            t, int(t * 1e9), pose, joints, orient, body, Capsules.empty(), boxes
+        )
         vis = sensors[i].last_visibility
         if sc.sensors[i].sensor_id == sc.sensors[-1].sensor_id:
             hidden = bool(vis[8] <= sc.sensors[i].tracker.hidden_visibility)
@@ -123,5 +138,10 @@ def simulate_scripted_occlusion(sc: Scenario, seed: int = 0, duration_s: float =
         tl.append(world.to_robot(left_w))
         trr.append(world.to_robot(right_w))
     out.sort(key=lambda x: x[0])
-    return ScriptedOcclusion(out, np.array(tt), np.array(tl), np.array(trr),
-                             (occluded_from or float("nan"), occluded_to or float("nan")))
+    return ScriptedOcclusion(
+        out,
+        np.array(tt),
+        np.array(tl),
+        np.array(trr),
+        (occluded_from or float("nan"), occluded_to or float("nan")),
+    )

@@ -36,11 +36,30 @@ __all__ = [
 
 #: Table I of the paper: success % and duration (mean, ±95 % CI) per method and experiment.
 PAPER_TABLE1: dict[str, dict[int, tuple[float, tuple[float, float] | None]]] = {
-    "top": {1: (96.7, (3.02, 0.33)), 2: (16.7, (3.77, 2.50)), 3: (90.0, (3.69, 0.28)), 4: (0.0, None)},
-    "bottom": {1: (26.7, (7.20, 0.46)), 2: (93.3, (4.09, 1.39)), 3: (0.0, None), 4: (90.0, (3.84, 0.90))},
-    "average": {1: (60.0, (4.32, 0.65)), 2: (40.0, (5.39, 0.8)), 3: (6.7, (9.55, 2.3)), 4: (0.0, None)},
-    "weighted": {1: (96.7, (3.18, 0.43)), 2: (90.0, (3.53, 0.99)), 3: (96.7, (3.88, 0.42)),
-                 4: (86.7, (3.05, 0.63))},
+    "top": {
+        1: (96.7, (3.02, 0.33)),
+        2: (16.7, (3.77, 2.50)),
+        3: (90.0, (3.69, 0.28)),
+        4: (0.0, None),
+    },
+    "bottom": {
+        1: (26.7, (7.20, 0.46)),
+        2: (93.3, (4.09, 1.39)),
+        3: (0.0, None),
+        4: (90.0, (3.84, 0.90)),
+    },
+    "average": {
+        1: (60.0, (4.32, 0.65)),
+        2: (40.0, (5.39, 0.8)),
+        3: (6.7, (9.55, 2.3)),
+        4: (0.0, None),
+    },
+    "weighted": {
+        1: (96.7, (3.18, 0.43)),
+        2: (90.0, (3.53, 0.99)),
+        3: (96.7, (3.88, 0.42)),
+        4: (86.7, (3.05, 0.63)),
+    },
 }
 
 
@@ -95,15 +114,19 @@ class Table1:
         for (m, e), c in sorted(self.cells.items()):
             mean, ci = c.duration_stats()
             results.setdefault(m, {})[str(e)] = {
-                "success_rate": round(c.success_rate, 4), "n": c.n,
+                "success_rate": round(c.success_rate, 4),
+                "n": c.n,
                 "duration_mean_s": None if mean is None else round(mean, 3),
                 "duration_ci95_s": None if ci is None else round(ci, 3),
                 "failures": c.failures(),
             }
         return {
             "scenario": self.scenario.model_dump(mode="json"),
-            "reps": self.reps, "seed": self.base_seed, "jobs": self.jobs,
-            "wall_time_s": round(self.wall_s, 2), "simulated_time_s": round(self.sim_s, 1),
+            "reps": self.reps,
+            "seed": self.base_seed,
+            "jobs": self.jobs,
+            "wall_time_s": round(self.wall_s, 2),
+            "simulated_time_s": round(self.sim_s, 1),
             "sim_to_wall": round(self.sim_s / self.wall_s, 2) if self.wall_s else None,
             "results": results,
         }
@@ -111,7 +134,9 @@ class Table1:
 
 def _one(args: tuple[Scenario, int, int, str, SimSettings]) -> HandoverResult:
     sc, experiment, seed, method, settings = args
-    s = settings.model_copy(update={"fusion": settings.fusion.model_copy(update={"method": method})})
+    s = settings.model_copy(
+        update={"fusion": settings.fusion.model_copy(update={"method": method})}
+    )
     r = run_handover(sc, experiment, seed, s)
     r.events = []  # keep the inter-process payload small
     return r
@@ -133,15 +158,25 @@ def run_table1(
     for m in methods:
         FusionParams(method=m)  # pattern check
         if m not in (*sc.sensor_ids, "average", "weighted", "kalman"):
-            raise ValueError(f"method {m!r} is unknown for scenario {sc.name!r}; valid: "
-                             f"{', '.join((*sc.sensor_ids, 'average', 'weighted', 'kalman'))}")
+            raise ValueError(
+                f"method {m!r} is unknown for scenario {sc.name!r}; valid: "
+                f"{', '.join((*sc.sensor_ids, 'average', 'weighted', 'kalman'))}"
+            )
     for e in experiments:
         sc.experiment(e)
-    tasks = [(sc, e, seed_for(seed, e, r), m, settings)
-             for e in experiments for r in range(reps) for m in methods]
+    tasks = [
+        (sc, e, seed_for(seed, e, r), m, settings)
+        for e in experiments
+        for r in range(reps)
+        for m in methods
+    ]
     # interleave so that every worker gets a mix of cheap and expensive runs
-    index = {(e, seed_for(seed, e, r), m): (m, e) for e in experiments for r in range(reps)
-             for m in methods}
+    index = {
+        (e, seed_for(seed, e, r), m): (m, e)
+        for e in experiments
+        for r in range(reps)
+        for m in methods
+    }
     cells = {(m, e): Cell(m, e, []) for m in methods for e in experiments}
     jobs = jobs or min(os.cpu_count() or 1, 8)
     t0 = time.monotonic()
@@ -174,8 +209,12 @@ def run_table1(
 def format_table1(t: Table1) -> str:
     methods = sorted({m for m, _ in t.cells}, key=lambda m: (m not in PAPER_TABLE1, m))
     exps = sorted({e for _, e in t.cells})
-    lines = [f"Table I ({t.reps} repetitions per cell, scenario {t.scenario.name!r}, seed {t.base_seed}); "
-             "paper's value in brackets", ""]
+    lines = [
+        f"Table I ({t.reps} repetitions per cell, scenario {t.scenario.name!r}, "
+        f"seed {t.base_seed}); "
+        "paper's value in brackets",
+        "",
+    ]
     head = f"{'method':10}" + "".join(f"{'Exp-' + str(e) + ' success %':>22}" for e in exps)
     lines.append(head)
     for m in methods:
@@ -192,9 +231,17 @@ def format_table1(t: Table1) -> str:
         row = f"{m:10}"
         for e in exps:
             mean, ci = t.cells[(m, e)].duration_stats()
-            ours = "no data" if mean is None else (f"{mean:.2f} ± {ci:.2f}" if ci is not None else f"{mean:.2f}")
+            ours = (
+                "no data"
+                if mean is None
+                else (f"{mean:.2f} ± {ci:.2f}" if ci is not None else f"{mean:.2f}")
+            )
             paper = PAPER_TABLE1.get(m, {}).get(e)
-            pd = "" if not paper else ("[no data]" if paper[1] is None else f"[{paper[1][0]:.2f}±{paper[1][1]:.2f}]")
+            pd = (
+                ""
+                if not paper
+                else ("[no data]" if paper[1] is None else f"[{paper[1][0]:.2f}±{paper[1][1]:.2f}]")
+            )
             row += f"{ours:>13} {pd:>10}"
         lines.append(row)
     lines.append("")
@@ -207,8 +254,10 @@ def format_table1(t: Table1) -> str:
                 parts.append(f"Exp-{e}: " + ", ".join(f"{k} {v}" for k, v in sorted(f.items())))
         lines.append(f"  {m:10} " + ("; ".join(parts) or "none"))
     lines.append("")
-    lines.append(f"{len(t.cells) * t.reps} handovers in {t.wall_s:.1f} s wall on {t.jobs} worker(s); "
-                 f"{t.sim_s:.0f} s simulated ({t.sim_s / max(t.wall_s, 1e-9):.1f}× real time)")
+    lines.append(
+        f"{len(t.cells) * t.reps} handovers in {t.wall_s:.1f} s wall on {t.jobs} worker(s); "
+        f"{t.sim_s:.0f} s simulated ({t.sim_s / max(t.wall_s, 1e-9):.1f}× real time)"
+    )
     return "\n".join(lines)
 
 
@@ -216,8 +265,9 @@ def progress_bar(done: int, total: int, elapsed_s: float) -> None:
     width = 30
     k = int(width * done / max(total, 1))
     eta = elapsed_s / max(done, 1) * (total - done)
-    sys.stderr.write(f"\r[{'#' * k}{'.' * (width - k)}] {done}/{total}  {elapsed_s:5.0f} s"
-                     f"  eta {eta:4.0f} s")
+    sys.stderr.write(
+        f"\r[{'#' * k}{'.' * (width - k)}] {done}/{total}  {elapsed_s:5.0f} s  eta {eta:4.0f} s"
+    )
     if done == total:
         sys.stderr.write("\n")
     sys.stderr.flush()

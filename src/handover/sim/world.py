@@ -36,9 +36,22 @@ F = NDArray[np.float64]
 
 #: Frames along each arm; consecutive pairs are the link capsules used for occlusion.
 ARM_LINK_FRAMES: dict[str, tuple[str, ...]] = {
-    side: tuple(f"{side}_{n}" for n in ("upper_shoulder", "lower_shoulder", "upper_elbow",
-                                        "lower_elbow", "upper_forearm", "lower_forearm", "wrist",
-                                        "hand_link")) + (f"{side}_gripper",)
+    side: (
+        *(
+            f"{side}_{n}"
+            for n in (
+                "upper_shoulder",
+                "lower_shoulder",
+                "upper_elbow",
+                "lower_elbow",
+                "upper_forearm",
+                "lower_forearm",
+                "wrist",
+                "hand_link",
+            )
+        ),
+        f"{side}_gripper",
+    )
     for side in ("left", "right")
 }
 
@@ -47,14 +60,16 @@ def arm_segments_in_robot(model: DualArmModel, data: object, q: F) -> F:
     """(K, 2, 3) link segments in the robot frame for configuration ``q``."""
     pm = model.pin_model
     pin.framesForwardKinematics(pm, data, q)
-    segs = []
+    segs: list[tuple[F, F]] = []
     for frames in ARM_LINK_FRAMES.values():
         pts = [np.asarray(data.oMf[pm.getFrameId(f)].translation) for f in frames]  # type: ignore[attr-defined]
         segs.extend((pts[i], pts[i + 1]) for i in range(len(pts) - 1))
     return np.array(segs)
 
 
-def box_pose_from_grippers(left_m: F, right_m: F, size_m: tuple[float, float, float]) -> tuple[F, F]:
+def box_pose_from_grippers(
+    left_m: F, right_m: F, size_m: tuple[float, float, float]
+) -> tuple[F, F]:
     """Box centre and rotation (columns: lateral, depth, up) held by its top side edges."""
     lat = left_m - right_m
     lat[2] = 0.0
@@ -120,8 +135,13 @@ class BaseMotion:
         return self._start is not None
 
     def state_msg(self, seq: int, now_ns: int) -> BaseState:
-        return BaseState(seq=seq, stamp_ns=now_ns, pose_in_world=self.pose.copy(),
-                         moving=self.moving, goal_reached_id=self.reached_id)
+        return BaseState(
+            seq=seq,
+            stamp_ns=now_ns,
+            pose_in_world=self.pose.copy(),
+            moving=self.moving,
+            goal_reached_id=self.reached_id,
+        )
 
 
 @dataclass(frozen=True)
@@ -144,11 +164,14 @@ def judge_delivery(
     tolerance_m: float,
 ) -> Judgement:
     """Success when the box is where the *true* hands ask for it, in the right mode."""
-    want = compute_handover_location(true_hands_in_robot[0], true_hands_in_robot[1], true_mode,
-                                     l_h_m, l_v_m, offset_m)
+    want = compute_handover_location(
+        true_hands_in_robot[0], true_hands_in_robot[1], true_mode, l_h_m, l_v_m, offset_m
+    )
     el = float(np.linalg.norm(grippers_in_robot[0] - want.left_gripper_in_robot_m))
     er = float(np.linalg.norm(grippers_in_robot[1] - want.right_gripper_in_robot_m))
-    detail = f"gripper errors {el * 100:.1f} / {er * 100:.1f} cm, mode {planner_mode} (true {true_mode})"
+    detail = (
+        f"gripper errors {el * 100:.1f} / {er * 100:.1f} cm, mode {planner_mode} (true {true_mode})"
+    )
     if planner_mode != true_mode:
         return Judgement(False, "wrong_mode", el, er, detail)
     if max(el, er) > tolerance_m:
@@ -177,8 +200,9 @@ class World:
         self.sensor_rngs = [sim_stream(seed, f"sensor:{s.sensor_id}") for s in scenario.sensors]
         r = scenario.robot
         start = float(self.rng_layout.uniform(r.start_distance_m.lo, r.start_distance_m.hi))
-        self.receiver = ReceiverModel(draw_receiver(scenario, experiment, start, self.rng_receiver),
-                                      self.rng_receiver)
+        self.receiver = ReceiverModel(
+            draw_receiver(scenario, experiment, start, self.rng_receiver), self.rng_receiver
+        )
         self.base = BaseMotion(r.base_speed_m_s, r.base_accel_m_s2)
         self.base_height_m = r.base_height_m
         self.box_held = True
@@ -196,33 +220,42 @@ class World:
             np.array([p.half_extent_m for p in parts], dtype=np.float64).reshape(-1, 3),
         )
         rr = scenario.receiver
-        self.body_radii = {k: float(getattr(rr, k)) for k in (
-            "torso_radius_m", "upper_arm_radius_m", "forearm_radius_m", "thigh_radius_m",
-            "shank_radius_m", "head_radius_m")}
+        self.body_radii = {
+            k: float(getattr(rr, k))
+            for k in (
+                "torso_radius_m",
+                "upper_arm_radius_m",
+                "forearm_radius_m",
+                "thigh_radius_m",
+                "shank_radius_m",
+                "head_radius_m",
+            )
+        }
 
     # -- frames ------------------------------------------------------------------------------
-    def world_T_robot(self) -> tuple[F, F]:
+    def robot_pose_in_world(self) -> tuple[F, F]:
         x, y, yaw = self.base.pose
         c, s = np.cos(yaw), np.sin(yaw)
         R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         return R, np.array([x, y, self.base_height_m])
 
     def to_robot(self, p_world: F) -> F:
-        R, t = self.world_T_robot()
-        return (p_world - t) @ R  # type: ignore[no-any-return]
+        R, t = self.robot_pose_in_world()
+        return (p_world - t) @ R
 
     def to_world(self, p_robot: F) -> F:
-        R, t = self.world_T_robot()
-        return p_robot @ R.T + t  # type: ignore[no-any-return]
+        R, t = self.robot_pose_in_world()
+        return p_robot @ R.T + t
 
     # -- robot-side geometry -------------------------------------------------------------------
     def set_arms(self, segments_in_robot: F, grippers_in_robot: tuple[F, F] | None) -> None:
         """Arm link segments (K, 2, 3) and, while the box is held, the gripper points."""
         self.arm_segments_world = self.to_world(segments_in_robot.reshape(-1, 3)).reshape(-1, 2, 3)
         if self.box_held and grippers_in_robot is not None:
-            c, R = box_pose_from_grippers(grippers_in_robot[0], grippers_in_robot[1],
-                                          self.sc.box.size_m)
-            Rw, _ = self.world_T_robot()
+            c, R = box_pose_from_grippers(
+                grippers_in_robot[0], grippers_in_robot[1], self.sc.box.size_m
+            )
+            Rw, _ = self.robot_pose_in_world()
             self.box_centre_world = self.to_world(c)
             self.box_rot_world = Rw @ R
 
@@ -236,9 +269,11 @@ class World:
         caps = Capsules(segs[:, 0, :], segs[:, 1, :], radii)
         size = np.array(self.sc.box.size_m) / 2.0
         box = Boxes(self.box_centre_world[None, :], self.box_rot_world[None, :, :], size[None, :])
-        boxes = Boxes(np.vstack([box.center, self.ladder.center]),
-                      np.concatenate([box.rotation, self.ladder.rotation]),
-                      np.vstack([box.half_extent, self.ladder.half_extent]))
+        boxes = Boxes(
+            np.vstack([box.center, self.ladder.center]),
+            np.concatenate([box.rotation, self.ladder.rotation]),
+            np.vstack([box.half_extent, self.ladder.half_extent]),
+        )
         return caps, boxes
 
     # -- truth -------------------------------------------------------------------------------

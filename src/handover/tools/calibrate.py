@@ -60,8 +60,11 @@ def read_frames(log: Path) -> dict[str, list[BodyFrame]]:
 
 
 def _track(frames: Sequence[BodyFrame], use_host_time: bool) -> BodyTrack:
-    rows = [(f.host_time_ns if use_host_time else f.sensor_time_ns, f) for f in frames
-            if f.body is not None]
+    rows = [
+        (f.host_time_ns if use_host_time else f.sensor_time_ns, f)
+        for f in frames
+        if f.body is not None
+    ]
     rows.sort(key=lambda r: r[0])
     times, pos, conf = [], [], []
     last = None
@@ -83,16 +86,20 @@ def _load(path: Path) -> Calibration:
 
 
 def _transform(c: SensorCalibration) -> RigidTransform:
-    return RigidTransform.from_wxyz(np.asarray(c.orientation_in_robot_wxyz),
-                                    np.asarray(c.position_in_robot_m))
+    return RigidTransform.from_wxyz(
+        np.asarray(c.orientation_in_robot_wxyz), np.asarray(c.position_in_robot_m)
+    )
 
 
-def calibrate_sensors(log: Path, reference: str, into: Path | None,
-                      max_offset_ms: float) -> tuple[Calibration, list[str]]:
+def calibrate_sensors(
+    log: Path, reference: str, into: Path | None, max_offset_ms: float
+) -> tuple[Calibration, list[str]]:
     frames = read_frames(log)
     if reference not in frames:
-        raise ValueError(f"{log}: no frames from reference sensor {reference!r}; "
-                         f"sensors in the log: {', '.join(sorted(frames))}")
+        raise ValueError(
+            f"{log}: no frames from reference sensor {reference!r}; "
+            f"sensors in the log: {', '.join(sorted(frames))}"
+        )
     others = [s for s in sorted(frames) if s != reference]
     if not others:
         raise ValueError(f"{log}: only sensor {reference!r} is in the log; need two")
@@ -102,8 +109,10 @@ def calibrate_sensors(log: Path, reference: str, into: Path | None,
     report = []
     for sid in others:
         fit = solve_sensor_to_sensor(
-            ref_track, _track(frames[sid], use_host_time=True),
-            max_time_offset_ns=int(max_offset_ms * 1e6) if max_offset_ms > 0 else None)
+            ref_track,
+            _track(frames[sid], use_host_time=True),
+            max_time_offset_ns=int(max_offset_ms * 1e6) if max_offset_ms > 0 else None,
+        )
         fits[sid] = (fit, fit.time_offset_ns)
         report.append(format_fit_report(fit, f"{reference} ← {sid} (Horn)"))
     if into is not None:
@@ -112,10 +121,18 @@ def calibrate_sensors(log: Path, reference: str, into: Path | None,
         note = f"sensors from {log.name} composed into {into.name}"
     else:
         robot_T_ref = RigidTransform.identity()
-        note = (f"sensors from {log.name}; robot frame = {reference} camera frame until "
-                "`calibrate hand-eye --into` this file")
-    cal = build_calibration(reference, robot_T_ref, fits, f"cal-{time.strftime('%Y%m%d-%H%M%S')}",
-                            time.time_ns(), note=note)
+        note = (
+            f"sensors from {log.name}; robot frame = {reference} camera frame until "
+            "`calibrate hand-eye --into` this file"
+        )
+    cal = build_calibration(
+        reference,
+        robot_T_ref,
+        fits,
+        f"cal-{time.strftime('%Y%m%d-%H%M%S')}",
+        time.time_ns(),
+        note=note,
+    )
     if into is not None:
         # keep what the base had for the reference (its hand-eye fit figures)
         ref_entry = _load(into).for_sensor(reference)
@@ -123,8 +140,9 @@ def calibrate_sensors(log: Path, reference: str, into: Path | None,
     return cal, report
 
 
-def calibrate_hand_eye(points_csv: Path, sensor: str, into: Path | None
-                       ) -> tuple[Calibration, list[str]]:
+def calibrate_hand_eye(
+    points_csv: Path, sensor: str, into: Path | None
+) -> tuple[Calibration, list[str]]:
     samples = read_hand_eye_csv(points_csv.read_text())
     fit = solve_hand_eye(samples.points_in_sensor_m, samples.points_in_robot_m)
     report = [format_fit_report(fit, f"robot ← {sensor} (hand-eye, Nelder-Mead)")]
@@ -138,13 +156,20 @@ def calibrate_hand_eye(points_csv: Path, sensor: str, into: Path | None
             if c.sensor_id != sensor:
                 # base stores robot_T_other in its own robot frame: go through the reference
                 others[c.sensor_id] = (ref_old.inverse().compose(_transform(c)), c.time_offset_ns)
-    cal = build_calibration(sensor, fit, others, f"cal-{time.strftime('%Y%m%d-%H%M%S')}",
-                            time.time_ns(), note=f"hand-eye from {points_csv.name}")
+    cal = build_calibration(
+        sensor,
+        fit,
+        others,
+        f"cal-{time.strftime('%Y%m%d-%H%M%S')}",
+        time.time_ns(),
+        note=f"hand-eye from {points_csv.name}",
+    )
     return cal, report
 
 
-def calibrate_alpha(log: Path, quantile: float, threshold: float,
-                    params: ConfidenceParams | None = None) -> tuple[float, list[str]]:
+def calibrate_alpha(
+    log: Path, quantile: float, threshold: float, params: ConfidenceParams | None = None
+) -> tuple[float, list[str]]:
     """α from clean tracking: hands measured (confidence ≥ MEDIUM) in every sensor's frames."""
     params = params or ConfidenceParams()
     frames = read_frames(log)
@@ -154,24 +179,32 @@ def calibrate_alpha(log: Path, quantile: float, threshold: float,
         t = np.array([f.host_time_ns / 1e9 for f in fs])
         for side in ("left", "right"):
             j = int(HAND_JOINTS[side][0])
-            p = np.array([np.asarray(f.body.position_in_camera_m[j], dtype=np.float64)
-                          if f.body is not None and int(f.body.confidence[j]) >= 2
-                          else np.full(3, np.nan) for f in fs])
+            p = np.array(
+                [
+                    np.asarray(f.body.position_in_camera_m[j], dtype=np.float64)
+                    if f.body is not None and int(f.body.confidence[j]) >= 2
+                    else np.full(3, np.nan)
+                    for f in fs
+                ]
+            )
             jerks = collect_jerks(t, p, params)
             all_j.append(jerks)
             if jerks.size:
-                lines.append(f"  {sid:8} {side:5} n={jerks.size:5d}  jerk p50 {np.median(jerks):7.0f}  "
-                             f"p99 {np.quantile(jerks, 0.99):7.0f} m/s³")
+                lines.append(
+                    f"  {sid:8} {side:5} n={jerks.size:5d}  jerk p50 {np.median(jerks):7.0f}  "
+                    f"p99 {np.quantile(jerks, 0.99):7.0f} m/s³"
+                )
     jj = np.concatenate(all_j) if all_j else np.zeros(0)
     alpha = suggest_alpha(jj, quantile, threshold)
-    lines.append(f"α = p{quantile * 100:g}(jerk) / (1 − {threshold}) = {alpha:.0f} m/s³: a clean frame "
-                 f"keeps w > {threshold} with probability {quantile}")
+    lines.append(
+        f"α = p{quantile * 100:g}(jerk) / (1 − {threshold}) = {alpha:.0f} m/s³: a clean frame "
+        f"keeps w > {threshold} with probability {quantile}"
+    )
     return alpha, lines
 
 
 def write_calibration(cal: Calibration, out: Path) -> None:
     out.write_text(cal.model_dump_json(indent=2))
-
 
 
 def write_session_log(frames: dict[str, list[BodyFrame]], out: Path) -> int:
@@ -185,8 +218,7 @@ def write_session_log(frames: dict[str, list[BodyFrame]], out: Path) -> int:
     return len(rows)
 
 
-def simulate_hand_eye_points(scenario: str, sensor: str, n: int, seed: int,
-                             noise_m: float) -> str:
+def simulate_hand_eye_points(scenario: str, sensor: str, n: int, seed: int, noise_m: float) -> str:
     """CSV of ``n`` gripper positions seen by ``sensor`` (camera frame, with noise) and from
     forward kinematics (robot frame): the paper's 20-point hand-eye session, simulated."""
     from handover.sim.scenario import load_scenario
@@ -195,7 +227,9 @@ def simulate_hand_eye_points(scenario: str, sensor: str, n: int, seed: int,
     sc = load_scenario(scenario)
     spec = next((s for s in sc.sensors if s.sensor_id == sensor), None)
     if spec is None:
-        raise ValueError(f"scenario {sc.name!r} has no sensor {sensor!r}; it has {', '.join(sc.sensor_ids)}")
+        raise ValueError(
+            f"scenario {sc.name!r} has no sensor {sensor!r}; it has {', '.join(sc.sensor_ids)}"
+        )
     rng = np.random.default_rng(seed)
     R = camera_rotation_in_base(spec.pitch_deg, spec.yaw_deg)
     t = np.array(spec.position_in_robot_m)

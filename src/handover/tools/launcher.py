@@ -60,11 +60,18 @@ def run_up(opts: UpOptions, stop: threading.Event | None = None) -> UpResult:
     log_dir.mkdir(parents=True, exist_ok=True)
     record = opts.record
     sets = {
-        "world": [f"scenario={opts.scenario}", f"experiment={opts.experiment}", f"seed={opts.seed}"],
+        "world": [
+            f"scenario={opts.scenario}",
+            f"experiment={opts.experiment}",
+            f"seed={opts.seed}",
+        ],
         "kinect_top": [f"sim.scenario={opts.scenario}", f"sim.seed={opts.seed}"],
         "kinect_bottom": [f"sim.scenario={opts.scenario}", f"sim.seed={opts.seed}"],
-        "fusion": [f"fusion.method={opts.method}", f"calibration_scenario={opts.scenario}",
-                   f"calibration_seed={opts.seed}"],
+        "fusion": [
+            f"fusion.method={opts.method}",
+            f"calibration_scenario={opts.scenario}",
+            f"calibration_seed={opts.seed}",
+        ],
         "planner": [],
         "arm_ctrl": [f"sim_scenario={opts.scenario}"],
     }
@@ -76,14 +83,19 @@ def run_up(opts: UpOptions, stop: threading.Event | None = None) -> UpResult:
     got = threading.Event()
     died: dict[str, int] = {}
     try:
-        router = ManagedProcess("router", handover_cmd("router", "-l", ep),
-                                log_path=log_dir / "router.log")
+        router = ManagedProcess(
+            "router", handover_cmd("router", "-l", ep), log_path=log_dir / "router.log"
+        )
         procs.append(router)
         wait_for_port("127.0.0.1", port, 15.0)
         if record is not None:
-            procs.append(ManagedProcess("recorder", handover_cmd("record", "-e", ep, "-o", str(record),
-                                                                  "--force"),
-                                        log_path=log_dir / "recorder.log"))
+            procs.append(
+                ManagedProcess(
+                    "recorder",
+                    handover_cmd("record", "-e", ep, "-o", str(record), "--force"),
+                    log_path=log_dir / "recorder.log",
+                )
+            )
         for name in SERVICES:
             argv = handover_cmd("run", name, "-e", ep)
             for s in sets.get(name, []):
@@ -99,15 +111,22 @@ def run_up(opts: UpOptions, stop: threading.Event | None = None) -> UpResult:
                 pass
 
         sub = session.declare_subscriber(
-            SIM_OUTCOME, lambda smp: on_outcome(RawSample(str(smp.key_expr), smp.payload.to_bytes(), 0, 0)))
+            SIM_OUTCOME,
+            lambda smp: on_outcome(RawSample(str(smp.key_expr), smp.payload.to_bytes(), 0, 0)),
+        )
         deadline = time.monotonic() + opts.timeout_s
         while not stop.is_set() and not got.is_set() and time.monotonic() < deadline:
             for p in procs:
                 rc = p.returncode()
                 if rc is not None and p.name not in died:
                     died[p.name] = rc
-                    log.error("%s exited with code %s; last lines of %s:\n%s", p.name, rc,
-                              p.log_path, p.tail(15))
+                    log.error(
+                        "%s exited with code %s; last lines of %s:\n%s",
+                        p.name,
+                        rc,
+                        p.log_path,
+                        p.tail(15),
+                    )
             if died:
                 break
             got.wait(0.2)
@@ -120,23 +139,31 @@ def run_up(opts: UpOptions, stop: threading.Event | None = None) -> UpResult:
             rc = p.stop()
             if rc not in (0, None, -2, 130) and p.name not in died and rc is not None and rc > 0:
                 died[p.name] = rc
-    return UpResult(outcome[0] if outcome else None, record, log_dir, died,
-                    time.monotonic() - t0)
+    return UpResult(outcome[0] if outcome else None, record, log_dir, died, time.monotonic() - t0)
 
 
 def print_result(r: UpResult, opts: UpOptions) -> int:
     o = r.outcome
     if o is None:
-        print(f"handover up: no outcome ({'services died: ' + json.dumps(r.died) if r.died else 'timed out'})"
-              f"; logs in {r.log_dir}", file=sys.stderr)
+        print(
+            "handover up: no outcome ("
+            + ("services died: " + json.dumps(r.died) if r.died else "timed out")
+            + ")"
+            f"; logs in {r.log_dir}",
+            file=sys.stderr,
+        )
         return 1
     verdict = "SUCCESS" if o.success else "FAILURE"
     dur = f"{o.duration_s:.2f} s" if o.duration_s is not None else "-"
-    print(f"experiment {opts.experiment} ({opts.method}, seed {opts.seed}): {verdict} — {o.reason}; "
-          f"duration {dur}; {o.detail}")
+    print(
+        f"experiment {opts.experiment} ({opts.method}, seed {opts.seed}): {verdict} — {o.reason}; "
+        f"duration {dur}; {o.detail}"
+    )
     if r.record is not None:
-        print(f"log: {r.record}  (replay: handover replay {r.record}; "
-              f"view: handover export {r.record} --json -o view.mcap)")
+        print(
+            f"log: {r.record}  (replay: handover replay {r.record}; "
+            f"view: handover export {r.record} --json -o view.mcap)"
+        )
     print(f"service logs: {r.log_dir}")
     if r.died:
         print(f"services that died: {json.dumps(r.died)}", file=sys.stderr)

@@ -71,31 +71,47 @@ class Monitor:
             info = key_info_for(k)
             typ = info.message.__name__ if info and info.message else "?"
             age = (now - st.last_recv_ns) / 1e6
-            lines.append(f"{k[:44]:44} {st.rate_hz(now):8.1f} {age:8.0f} {st.bytes_last:7d} {typ:>16}")
+            lines.append(
+                f"{k[:44]:44} {st.rate_hz(now):8.1f} {age:8.0f} {st.bytes_last:7d} {typ:>16}"
+            )
         lines.append("")
         up = [n for n, a in sorted(alive.items()) if a]
         down = [n for n, a in sorted(alive.items()) if not a]
-        lines.append("alive: " + (", ".join(up) or "-") + ("   gone: " + ", ".join(down) if down else ""))
+        lines.append(
+            "alive: " + (", ".join(up) or "-") + ("   gone: " + ", ".join(down) if down else "")
+        )
         h = self.hands
         if h is not None:
             lines.append(f"fusion ({h.method}):")
             for side, est in (("left", h.left), ("right", h.right)):
-                w = "  ".join(f"{sid}={wt:.2f}{'*' if o else ''}{'(stale)' if st_ else ''}"
-                              for sid, wt, o, st_ in zip(h.sensor_ids, est.weights, est.occluded,
-                                                         est.stale, strict=True))
+                w = "  ".join(
+                    f"{sid}={wt:.2f}{'*' if o else ''}{'(stale)' if st_ else ''}"
+                    for sid, wt, o, st_ in zip(
+                        h.sensor_ids, est.weights, est.occluded, est.stale, strict=True
+                    )
+                )
                 p = est.position_in_robot_m
-                lines.append(f"  {side:5} valid={est.valid!s:5} palm={est.palm_mode:7} "
-                             f"p=({p[0]:+.3f},{p[1]:+.3f},{p[2]:+.3f})  w: {w}")
+                lines.append(
+                    f"  {side:5} valid={est.valid!s:5} palm={est.palm_mode:7} "
+                    f"p=({p[0]:+.3f},{p[1]:+.3f},{p[2]:+.3f})  w: {w}"
+                )
         pl = self.planner
         if pl is not None:
-            lines.append(f"planner: {pl.state} leader={pl.leader} palm={pl.palm_mode} "
-                         f"err={pl.delivery_error_m:.3f} m  {pl.reason}")
+            lines.append(
+                f"planner: {pl.state} leader={pl.leader} palm={pl.palm_mode} "
+                f"err={pl.delivery_error_m:.3f} m  {pl.reason}"
+            )
         if self.bad:
             lines.append(f"undecodable samples: {self.bad}")
         return "\n".join(lines)
 
-    def run(self, stop: threading.Event, out: TextIO = sys.stdout, period_s: float = 1.0,
-            clear: bool = True) -> None:
+    def run(
+        self,
+        stop: threading.Event,
+        out: TextIO = sys.stdout,
+        period_s: float = 1.0,
+        clear: bool = True,
+    ) -> None:
         while not stop.wait(period_s):
             text = self.render()
             if clear:

@@ -29,7 +29,9 @@ def wait_for_port(host: str, port: int, timeout_s: float = 10.0) -> None:
                 return
         except OSError:
             if time.monotonic() > deadline:
-                raise TimeoutError(f"nothing listening on {host}:{port} after {timeout_s} s") from None
+                raise TimeoutError(
+                    f"nothing listening on {host}:{port} after {timeout_s} s"
+                ) from None
             time.sleep(0.05)
 
 
@@ -62,7 +64,10 @@ class ManagedProcess:
         if env:
             full_env.update(env)
         self.proc = subprocess.Popen(
-            cmd, stdout=self._log, stderr=subprocess.STDOUT, env=full_env,
+            cmd,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            env=full_env,
             start_new_session=True,  # Ctrl-C in a terminal reaches the launcher only
         )
 
@@ -105,6 +110,7 @@ class ManagedProcess:
     def __enter__(self) -> ManagedProcess:
         return self
 
-    def __exit__(self, t: type[BaseException] | None, e: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self, t: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.stop()

@@ -30,8 +30,8 @@ from handover.transport.zenoh_config import ZenohSettings
 __all__ = [
     "Bus",
     "Inbox",
-    "Received",
     "RawSample",
+    "Received",
     "TypedPublisher",
     "build_zenoh_config",
     "hlc_ns",
@@ -44,7 +44,11 @@ M = TypeVar("M", bound=Message)
 
 
 def build_zenoh_config(settings: ZenohSettings) -> zenoh.Config:
-    conf = zenoh.Config.from_file(str(settings.config_file)) if settings.config_file else zenoh.Config()
+    conf = (
+        zenoh.Config.from_file(str(settings.config_file))
+        if settings.config_file
+        else zenoh.Config()
+    )
     for path, value in settings.to_json5_pairs():
         conf.insert_json5(path, value)
     return conf
@@ -68,8 +72,12 @@ def open_session(
             if settings.mode != "client" or (max_wait_s is not None and waited >= max_wait_s):
                 raise
             if not warned:
-                log.warning("zenoh: cannot reach %s yet (%s); retrying every %.1f s",
-                            ", ".join(settings.connect), exc, retry_s)
+                log.warning(
+                    "zenoh: cannot reach %s yet (%s); retrying every %.1f s",
+                    ", ".join(settings.connect),
+                    exc,
+                    retry_s,
+                )
                 log.debug("zenoh config pairs: %s", conf_json)
                 warned = True
             if stop is not None:
@@ -194,8 +202,12 @@ class Inbox(Generic[M]):
             now = time.monotonic()
             if now - self._last_log.get(raw.key, -1e9) >= 1.0:
                 self._last_log[raw.key] = now
-                log.warning("dropped malformed payload on %s (%d so far): %s",
-                            raw.key, self._counters["malformed"], exc)
+                log.warning(
+                    "dropped malformed payload on %s (%d so far): %s",
+                    raw.key,
+                    self._counters["malformed"],
+                    exc,
+                )
             return None
         self._counters["received"] += 1
         return msg
@@ -271,7 +283,9 @@ class Bus:
         """``block=False``: drop on congestion (control path). ``express``: no batching delay."""
         pub = self._session.declare_publisher(
             key_expr,
-            congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP,
+            congestion_control=zenoh.CongestionControl.BLOCK
+            if block
+            else zenoh.CongestionControl.DROP,
             express=express,
             priority=priority,
             reliability=zenoh.Reliability.RELIABLE,
@@ -290,8 +304,9 @@ class Bus:
         wake: bool = True,
         on_sample: Callable[[RawSample], None] | None = None,
     ) -> Inbox[M]:
-        inbox: Inbox[M] = Inbox(cls, mode, depth, self.wake if wake else None, self.counters,
-                                on_sample)
+        inbox: Inbox[M] = Inbox(
+            cls, mode, depth, self.wake if wake else None, self.counters, on_sample
+        )
         sub = self._session.declare_subscriber(key_expr, inbox._push)
         self._decls.append(sub)
         return inbox

@@ -197,15 +197,21 @@ def run_service(
                 status, detail, gauges = service.health()
                 counters = dict(bus.counters)
                 counters["loop_overruns"] = loop.stats.overruns
-                health_pub.put(Health(
-                    service=service.name, host=host[:255], pid=os.getpid(),
-                    started_ns=started_ns, stamp_ns=time.time_ns(),
-                    status=status,  # type: ignore[arg-type]
-                    detail=detail[:500], counters=counters,
-                    loop_rate_hz=round(loop.stats.rate_hz, 3),
-                    loop_overruns=loop.stats.overruns,
-                    gauges={k: float(v) for k, v in gauges.items()},
-                ))
+                health_pub.put(
+                    Health(
+                        service=service.name,
+                        host=host[:255],
+                        pid=os.getpid(),
+                        started_ns=started_ns,
+                        stamp_ns=time.time_ns(),
+                        status=status,
+                        detail=detail[:500],
+                        counters=counters,
+                        loop_rate_hz=round(loop.stats.rate_hz, 3),
+                        loop_overruns=loop.stats.overruns,
+                        gauges={k: float(v) for k, v in gauges.items()},
+                    )
+                )
     finally:
         notifier.stopping()
         service.close()

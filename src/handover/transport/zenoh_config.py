@@ -53,7 +53,8 @@ class ZenohSettings(BaseModel):
             if not ep.startswith(_ENDPOINT_SCHEMES):
                 raise ValueError(
                     f"endpoint {ep!r} has no known scheme; use one of "
-                    f"{', '.join(s.rstrip('/') for s in _ENDPOINT_SCHEMES)} (e.g. {DEFAULT_ROUTER_ENDPOINT})"
+                    f"{', '.join(s.rstrip('/') for s in _ENDPOINT_SCHEMES)} "
+                    f"(e.g. {DEFAULT_ROUTER_ENDPOINT})"
                 )
         return v
 
@@ -88,20 +89,50 @@ class ZenohSettings(BaseModel):
 def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
     """The zenoh flags every command shares."""
     g = parser.add_argument_group("zenoh")
-    g.add_argument("--mode", "-m", choices=("client", "peer", "router"),
-                   help="zenoh session mode (default: client)")
-    g.add_argument("--connect", "-e", action="append", metavar="ENDPOINT",
-                   help=f"endpoint to connect to, repeatable (default: {DEFAULT_ROUTER_ENDPOINT})")
-    g.add_argument("--listen", "-l", action="append", metavar="ENDPOINT",
-                   help="endpoint to listen on, repeatable")
-    g.add_argument("--config", "-c", type=Path, metavar="FILE", dest="zenoh_config",
-                   help="zenoh JSON5 configuration file")
-    g.add_argument("--no-multicast-scouting", action="store_true",
-                   help="disable multicast scouting (already the default)")
-    g.add_argument("--multicast-scouting", action="store_true",
-                   help="enable multicast scouting (off by default; explicit endpoints are safer)")
-    g.add_argument("--cfg", action="append", metavar="KEY:JSON5",
-                   help="extra zenoh config entry, e.g. 'transport/link/tx/lease:3000'")
+    g.add_argument(
+        "--mode",
+        "-m",
+        choices=("client", "peer", "router"),
+        help="zenoh session mode (default: client)",
+    )
+    g.add_argument(
+        "--connect",
+        "-e",
+        action="append",
+        metavar="ENDPOINT",
+        help=f"endpoint to connect to, repeatable (default: {DEFAULT_ROUTER_ENDPOINT})",
+    )
+    g.add_argument(
+        "--listen",
+        "-l",
+        action="append",
+        metavar="ENDPOINT",
+        help="endpoint to listen on, repeatable",
+    )
+    g.add_argument(
+        "--config",
+        "-c",
+        type=Path,
+        metavar="FILE",
+        dest="zenoh_config",
+        help="zenoh JSON5 configuration file",
+    )
+    g.add_argument(
+        "--no-multicast-scouting",
+        action="store_true",
+        help="disable multicast scouting (already the default)",
+    )
+    g.add_argument(
+        "--multicast-scouting",
+        action="store_true",
+        help="enable multicast scouting (off by default; explicit endpoints are safer)",
+    )
+    g.add_argument(
+        "--cfg",
+        action="append",
+        metavar="KEY:JSON5",
+        help="extra zenoh config entry, e.g. 'transport/link/tx/lease:3000'",
+    )
 
 
 def _from_env(env: Mapping[str, str]) -> dict[str, Any]:

@@ -1,0 +1,1 @@
+"""Deployment tests: systemd units, zenoh configs, and the cell across network namespaces."""
