@@ -1,0 +1,295 @@
+"""The simulated body-tracking sensor: field of view, noise, occlusion behaviour, tracking.
+
+Most tests use a synthetic scene: the sensor at the world origin looking along +x (camera z),
+the 32 joints on a grid in the plane x = 2 m well inside the field of view, and limb capsules
+so thin that they never hide anything. The left HAND joint sits on the optical axis at
+(2, 0, 0), where a box at x = 1 m can hide it completely or in part.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from handover.k4abt import NUM_JOINTS, Confidence, Joint
+from handover.msgs import BodyFrame
+from handover.perception.confidence import ConfidenceParams, HandConfidenceState, update_hand_confidence
+from handover.sim.geometry import Boxes, Capsules
+from handover.sim.scenario import SensorSpec, load_scenario
+from handover.sim.sensor_model import SensorModel, SensorPose, body_capsules, camera_rotation_in_base
+
+SC = load_scenario("default")
+TOP: SensorSpec = SC.sensors[0]
+HAND = int(Joint.HAND_LEFT)
+RATE = TOP.rate_hz
+POSE = SensorPose(camera_rotation_in_base(0.0, 0.0), np.zeros(3))
+THIN = {k: 1e-4 for k in ("torso_radius_m", "upper_arm_radius_m", "forearm_radius_m",
+                          "thigh_radius_m", "shank_radius_m", "head_radius_m")}
+ORIENT = np.tile([1.0, 0.0, 0.0, 0.0], (NUM_JOINTS, 1))
+NO_CAPS, NO_BOXES = Capsules.empty(), Boxes.empty()
+
+
+def joints(hand=(2.0, 0.0, 0.0)) -> np.ndarray:
+    ys, zs = np.meshgrid(np.linspace(-1.2, -0.4, 8), np.linspace(-0.45, 0.45, 4))
+    P = np.column_stack([np.full(32, 2.0), ys.ravel(), zs.ravel()])
+    P[HAND] = hand
+    return P
+
+
+def spec(noise: dict | None = None, tracker: dict | None = None, **kw) -> SensorSpec:
+    upd = dict(kw)
+    if noise:
+        upd["noise"] = TOP.noise.model_copy(update=noise)
+    if tracker:
+        upd["tracker"] = TOP.tracker.model_copy(update=tracker)
+    return TOP.model_copy(update=upd)
+
+
+def model(s: SensorSpec = TOP, seed: int = 0) -> SensorModel:
+    return SensorModel(s, np.random.default_rng(seed), SC.receiver.hand_radius_m)
+
+
+def capture(sm: SensorModel, k: int, P: np.ndarray, boxes: Boxes = NO_BOXES) -> BodyFrame:
+    t = k / RATE
+    return sm.capture(t, int(t * 1e9) + 7, POSE, P, ORIENT, body_capsules(P, THIN), NO_CAPS, boxes)
+
+
+def wall(y_edge: float) -> Boxes:
+    """A box at x = 1 m covering y ≥ y_edge (to 0.4 m past it), |z| ≤ 0.1 m."""
+    return Boxes(np.array([[1.0, y_edge + 0.2, 0.0]]), np.eye(3)[None],
+                 np.array([[0.05, 0.2, 0.1]]))
+
+
+HIDE = wall(-0.1)  # covers the hand's whole silhouette cone (±2.25 cm at x = 1)
+# The hand's 7 rays cross x = 1 at y = 0 (centre) and ±1.125, ±2.25 cm (rim, 60° apart):
+# an edge at y = −0.5 cm blocks the centre and the three rim rays on the +y side → 3/7 seen.
+HALF = wall(-0.005)
+
+
+# -- camera mount --------------------------------------------------------------------------------
+
+def test_camera_rotation_at_zero_pitch_and_yaw() -> None:
+    R = camera_rotation_in_base(0.0, 0.0)
+    np.testing.assert_allclose(R[:, 0], [0, -1, 0], atol=1e-15)  # camera x right = −y robot
+    np.testing.assert_allclose(R[:, 1], [0, 0, -1], atol=1e-15)  # camera y down
+    np.testing.assert_allclose(R[:, 2], [1, 0, 0], atol=1e-15)  # camera z forward
+    assert np.linalg.det(R) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize(("pitch", "yaw", "z_axis"), [
+    (30.0, 0.0, (np.cos(np.radians(30)), 0.0, np.sin(np.radians(30)))),  # looks up
+    (-15.0, 0.0, (np.cos(np.radians(15)), 0.0, -np.sin(np.radians(15)))),  # the top sensor
+    (0.0, 90.0, (0.0, 1.0, 0.0)),  # looks left
+    (55.0, 90.0, (0.0, np.cos(np.radians(55)), np.sin(np.radians(55)))),
+])
+def test_camera_rotation_aims_the_optical_axis(pitch: float, yaw: float, z_axis) -> None:
+    R = camera_rotation_in_base(pitch, yaw)
+    np.testing.assert_allclose(R[:, 2], z_axis, atol=1e-12)
+    assert R[2, 0] == pytest.approx(0.0, abs=1e-12)  # camera x stays horizontal (no roll)
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+
+
+def test_pose_in_world_follows_the_base() -> None:
+    sm = model()
+    pose = sm.pose_in_world(np.array([1.0, 2.0, np.pi / 2]), 1.1)
+    # mount (0.05, 0, 0.8) on a base at (1, 2) turned 90°, base frame 1.1 m up
+    np.testing.assert_allclose(pose.position_m, [1.0, 2.05, 1.9], atol=1e-12)
+    np.testing.assert_allclose(pose.rotation[:, 2], [0.0, np.cos(np.radians(15)),
+                                                     -np.sin(np.radians(15))], atol=1e-12)
+    p = np.array([[1.0, 3.0, 1.9]])  # 0.95 m in front, on the (horizontal) base axis
+    np.testing.assert_allclose(pose.to_camera(p) @ pose.rotation.T + pose.position_m, p)
+
+
+# -- field of view and range ------------------------------------------------------------------------
+
+@pytest.mark.parametrize(("where", "visible"), [
+    ((2.0, 2.0 * np.tan(np.radians(35.0)), 0.3), True),  # horizontal half-FOV is 37.5°
+    ((2.0, 2.0 * np.tan(np.radians(40.0)), 0.3), False),
+    ((2.0, -2.0 * np.tan(np.radians(40.0)), 0.3), False),
+    ((2.0, 0.3, 2.0 * np.tan(np.radians(30.0))), True),  # vertical half-FOV is 32.5°
+    ((2.0, 0.3, -2.0 * np.tan(np.radians(35.0))), False),
+    ((3.8, 0.3, 0.0), True),  # range 0.5-3.86 m
+    ((3.9, 0.3, 0.0), False),
+    ((0.55, 0.05, 0.0), True),
+    ((0.45, 0.05, 0.0), False),
+    ((-2.0, 0.3, 0.0), False),  # behind
+])
+def test_field_of_view_and_range(where, visible: bool) -> None:
+    sm = model()
+    P = joints()
+    P[Joint.NOSE] = where
+    frac, dist, _ = sm.visibility(POSE, P, body_capsules(P, THIN), NO_CAPS, NO_BOXES)
+    assert frac[Joint.NOSE] == (1.0 if visible else 0.0)
+    assert dist[Joint.NOSE] == pytest.approx(np.linalg.norm(where))
+    assert np.all(np.delete(frac, int(Joint.NOSE)) == 1.0)  # the rest of the grid is seen
+
+
+# -- measurement noise ----------------------------------------------------------------------------
+
+def _errors(s: SensorSpec, n: int, seed: int = 0) -> np.ndarray:
+    """(frames, 32, 3) measured − true positions (camera frame) of a static, fully seen body."""
+    sm = model(s, seed)
+    P = joints()
+    truth = POSE.to_camera(P)
+    out = []
+    for k in range(n):
+        f = capture(sm, k, P)
+        if f.body is not None:
+            assert np.all(f.body.confidence == int(Confidence.MEDIUM))
+            out.append(f.body.position_in_camera_m.astype(np.float64) - truth)
+    return np.array(out)
+
+
+def test_systematic_error_is_constant_and_within_the_spec_bound() -> None:
+    s = spec(noise={"white_sigma_m": 0.0, "correlated_sigma_m": 0.0})
+    err = _errors(s, 20)
+    assert len(err) >= 10
+    np.testing.assert_allclose(err, np.broadcast_to(err[0], err.shape), atol=1e-6)
+    dist = np.linalg.norm(POSE.to_camera(joints()), axis=1)
+    bound = s.noise.systematic_const_m + s.noise.systematic_fraction * dist
+    norms = np.linalg.norm(err[0], axis=1)
+    assert np.all(norms <= bound + 1e-6)
+    assert norms.max() > 0.3 * s.noise.systematic_const_m  # there is a bias
+
+
+def test_distance_dependent_bias_points_away_from_the_sensor() -> None:
+    s = spec(noise={"white_sigma_m": 0.0, "correlated_sigma_m": 0.0, "systematic_const_m": 0.0,
+                    "systematic_fraction": 0.001})
+    err = _errors(s, 12)[-1]
+    cam = POSE.to_camera(joints())
+    dist = np.linalg.norm(cam, axis=1)
+    np.testing.assert_allclose(err, cam / dist[:, None] * (0.001 * dist)[:, None], atol=1e-6)
+
+
+def test_random_error_statistics() -> None:
+    # no bias: measured − true = correlated (OU, τ = 0.5 s) + white noise
+    s = spec(noise={"systematic_const_m": 0.0, "systematic_fraction": 0.0})
+    n = s.noise
+    err = _errors(s, 600)  # 20 s: ~20 correlation times per joint, 96 joint-axes
+    total = np.sqrt(n.white_sigma_m**2 + n.correlated_sigma_m**2)  # 10.4 mm
+    assert np.sqrt(np.mean(err**2)) == pytest.approx(total, rel=0.1)
+    for axis in range(3):
+        assert np.sqrt(np.mean(err[..., axis] ** 2)) == pytest.approx(total, rel=0.15)
+    assert abs(float(np.mean(err))) < 0.1 * total
+    # frame-to-frame: 2w² + 2c²(1 − e^{−dt/τ}): 5.6 mm, where white noise of the same total
+    # variance would give √2 · 10.4 = 14.8 mm
+    a = np.exp(-1.0 / RATE / n.correlation_time_s)
+    d_expected = np.sqrt(2 * n.white_sigma_m**2 + 2 * n.correlated_sigma_m**2 * (1 - a))
+    assert np.sqrt(np.mean(np.diff(err, axis=0) ** 2)) == pytest.approx(d_expected, rel=0.1)
+
+
+# -- occlusion ---------------------------------------------------------------------------------------
+
+def test_fully_hidden_hand_is_low_and_repeated_bit_identically() -> None:
+    sm = model()
+    frames = []
+    for k in range(30):
+        hand = (2.0, 0.01 * k, 0.0)  # the true hand keeps moving (1 cm per frame)
+        frames.append(capture(sm, k, joints(hand), HIDE if k >= 15 else NO_BOXES))
+    assert sm.last_visibility[HAND] == 0.0
+    bodies = [f.body for f in frames]
+    assert bodies[14] is not None and bodies[14].confidence[HAND] == int(Confidence.MEDIUM)
+    held = bodies[14].position_in_camera_m[HAND]
+    for b in bodies[15:]:
+        assert b is not None
+        assert b.confidence[HAND] == int(Confidence.LOW)
+        assert b.position_in_camera_m[HAND].tobytes() == held.tobytes()
+        assert b.confidence[Joint.HEAD] == int(Confidence.MEDIUM)
+    # the rest of the body is still measured (noise changes it frame to frame)
+    assert bodies[20].position_in_camera_m[Joint.HEAD].tobytes() != \
+        bodies[21].position_in_camera_m[Joint.HEAD].tobytes()
+    # which eq. 3 sees as occluded
+    st, p = HandConfidenceState(), ConfidenceParams()
+    cs = [update_hand_confidence(st, k / RATE, b.position_in_camera_m[HAND].astype(float), p)
+          for k, b in enumerate(bodies) if b is not None]
+    assert all(c.occluded and c.weight == 0.0 for c in cs[-14:])
+
+
+def test_partly_hidden_hand_is_low_and_flickers_towards_the_sensor() -> None:
+    s = spec(tracker={"drift_sigma_m": 0.0})  # no drift: any big depth change is a flicker
+    sm = model(s, seed=3)
+    P = joints()
+    for k in range(12):
+        capture(sm, k, P)  # acquire the body
+    depth, low, ws = [], [], []
+    st, p = HandConfidenceState(), ConfidenceParams()
+    for k in range(12, 132):
+        b = capture(sm, k, P, HALF).body
+        assert b is not None
+        assert sm.last_visibility[HAND] == pytest.approx(3 / 7)
+        low.append(b.confidence[HAND] == int(Confidence.LOW))
+        depth.append(float(b.position_in_camera_m[HAND, 2]))
+        ws.append(update_hand_confidence(st, k / RATE, b.position_in_camera_m[HAND].astype(float),
+                                         p).weight)
+    assert all(low)
+    deficit = 2.0 - np.array(depth)  # true depth 2 m; snaps are up to 15 cm towards the sensor
+    assert np.sum(deficit > 0.03) >= 10
+    assert np.sum(deficit < -0.03) == 0
+    assert deficit.max() <= s.tracker.flicker_max_m + 0.05
+    assert min(ws) < 0.5  # the flicker is the high jerk eq. 3 punishes
+
+
+def test_partial_visibility_without_flicker_follows_slowly() -> None:
+    s = spec(tracker={"drift_sigma_m": 0.0, "flicker_probability": 0.0},
+             noise={"white_sigma_m": 0.0, "correlated_sigma_m": 0.0, "systematic_const_m": 0.0,
+                    "systematic_fraction": 0.0})
+    sm = model(s)
+    for k in range(12):
+        capture(sm, k, joints())
+    # the hand moves 5 cm sideways behind the half-wall: the estimate follows with gain
+    # follow_gain · 3/7 per frame
+    b = capture(sm, 12, joints((2.0, -0.05, 0.0)), wall(-0.055)).body
+    assert b is not None and b.confidence[HAND] == int(Confidence.LOW)
+    g = s.tracker.follow_gain * 3 / 7
+    # camera x = −y world: the true camera x moved from 0 to +0.05
+    assert float(b.position_in_camera_m[HAND, 0]) == pytest.approx(g * 0.05, abs=1e-6)
+
+
+# -- tracking lost and found ------------------------------------------------------------------------
+
+def test_body_found_after_found_time_lost_when_torso_hidden_and_found_again() -> None:
+    blind = Boxes(np.array([[0.7, 0.0, 0.0]]), np.eye(3)[None], np.array([[0.05, 3.0, 3.0]]))
+    sm = model()
+    P = joints()
+    has_body = []
+    for k in range(120):
+        t = k / RATE
+        boxes = blind if 1.0 <= t < 2.5 else NO_BOXES
+        has_body.append((t, capture(sm, k, P, boxes).body is not None))
+    tr = TOP.tracker
+    first_found = next(t for t, b in has_body if b)
+    assert tr.body_found_after_s - 1e-9 <= first_found <= tr.body_found_after_s + 1 / RATE
+    lost = next(t for t, b in has_body if t >= 1.0 and not b)
+    assert 1.0 + tr.body_lost_after_s - 1e-9 <= lost <= 1.0 + tr.body_lost_after_s + 1 / RATE
+    assert all(b for t, b in has_body if first_found <= t < lost)  # kept while briefly hidden
+    refound = next(t for t, b in has_body if t >= 2.5 and b)
+    assert 2.5 + tr.body_found_after_s - 1e-9 <= refound <= 2.5 + tr.body_found_after_s + 1 / RATE
+    assert all(b for t, b in has_body if t >= refound)
+
+
+def test_frame_metadata() -> None:
+    sm = model()
+    frames = [capture(sm, k, joints()) for k in range(12)]
+    assert [f.seq for f in frames] == list(range(1, 13))
+    assert all(f.sensor_id == "top" for f in frames)
+    assert frames[11].sensor_time_ns == int(11 / RATE * 1e9)
+    assert frames[11].host_time_ns == int(11 / RATE * 1e9) + 7
+    assert frames[0].body is None and frames[0].bodies_in_view == 0
+    assert frames[11].body is not None and frames[11].bodies_in_view == 1
+
+
+# -- determinism -----------------------------------------------------------------------------------
+
+def _run(seed: int) -> list[bytes]:
+    sm = model(seed=seed)
+    out = []
+    for k in range(40):
+        b = capture(sm, k, joints((2.0, 0.002 * k, 0.0)), HALF if k >= 20 else NO_BOXES).body
+        out.append(b.position_in_camera_m.tobytes() + b.confidence.tobytes() if b else b"")
+    return out
+
+
+def test_same_seed_same_frames_other_seed_other_frames() -> None:
+    a, b, c = _run(11), _run(11), _run(12)
+    assert a == b
+    assert a[15:] != c[15:] and all(x != y for x, y in zip(a[15:], c[15:], strict=True))
