@@ -32,7 +32,7 @@ def feed(state: HandConfidenceState, times, positions, params: ConfidenceParams)
                                    params) for t, p in zip(times, positions, strict=True)]
 
 
-# -- third_derivative --------------------------------------------------------------------------
+# -- third_derivative -----------------------------------------------------------------------------
 
 def test_third_derivative_of_a_cubic_with_irregular_timestamps_is_six_d() -> None:
     # p(t) = a + b t + c t² + d t³ per axis; p''' = 6 d whatever the sample spacing.
@@ -71,7 +71,7 @@ def test_third_derivative_exact_on_random_cubics(coef, gaps, t0) -> None:
     assert third_derivative(t, v)[0] == pytest.approx(6 * d, abs=1e-4 + 1e-6 * abs(d))
 
 
-# -- compute_weight ----------------------------------------------------------------------------
+# -- compute_weight -------------------------------------------------------------------------------
 
 @pytest.mark.parametrize(
     ("jerk", "occluded", "expected"),
@@ -106,7 +106,7 @@ def test_params_reject_non_positive_alpha_and_unknown_fields() -> None:
         ConfidenceParams(alpah_m_s3=1.0)  # type: ignore[call-arg]
 
 
-# -- update_hand_confidence ----------------------------------------------------------------------
+# -- update_hand_confidence -----------------------------------------------------------------------
 
 def test_none_position_is_occluded_with_zero_weight_and_resets_history() -> None:
     p = ConfidenceParams()
@@ -150,8 +150,9 @@ def test_repeat_tolerance_boundary() -> None:
     p = ConfidenceParams(repeat_tolerance_m=1e-6)
     s = HandConfidenceState()
     update_hand_confidence(s, 0.0, P0, p)
-    assert update_hand_confidence(s, H, P0 + [5e-7, 0, 0], p).occluded  # float32-ish round trip
-    assert not update_hand_confidence(s, 2 * H, P0 + [5e-7 + 2e-6, 0, 0], p).occluded
+    # within the tolerance (a float32 round trip): a repeat
+    assert update_hand_confidence(s, H, P0 + np.array([5e-7, 0, 0]), p).occluded
+    assert not update_hand_confidence(s, 2 * H, P0 + np.array([5e-7 + 2e-6, 0, 0]), p).occluded
 
 
 def test_gap_longer_than_max_gap_restarts_history() -> None:
@@ -224,7 +225,7 @@ def test_smoothing_blends_with_previous_stored_sample() -> None:
     assert update_hand_confidence(s, 3 * H, np.ones(3) * 2, p).occluded
 
 
-# -- collect_jerks / suggest_alpha -------------------------------------------------------------
+# -- collect_jerks / suggest_alpha ----------------------------------------------------------------
 
 def test_collect_jerks_counts_windows_and_resets_on_nan() -> None:
     t = np.arange(12) * H

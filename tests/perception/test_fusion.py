@@ -44,15 +44,17 @@ def hand_joints(P: np.ndarray, side: str, hand: np.ndarray, palm: str) -> None:
     h, w, th, tip = j[side]
     sign = 1.0 if (side == "left") == (palm == "down") else -1.0
     P[h] = hand
-    P[w] = hand + [0.04, 0.0, 0.0]
+    P[w] = hand + np.array([0.04, 0.0, 0.0])
     P[tip] = hand - [0.06, 0.0, 0.0]
-    P[th] = hand + [0.0, 0.04 * sign, 0.0]
+    P[th] = hand + np.array([0.0, 0.04 * sign, 0.0])
 
 
 def frame(sensor_id: str, seq: int, t_ns: int, left, right=None, palm: str = "down",
           level: int = 2, body: bool = True) -> BodyFrame:
     left = np.asarray(left, dtype=np.float64)
-    right = left + [0.0, 0.3, 0.0] if right is None else np.asarray(right, dtype=np.float64)
+    if right is None:
+        right = left + np.array([0.0, 0.3, 0.0])
+    right = np.asarray(right, dtype=np.float64)
     P = np.tile([2.0, 0.0, 0.0], (NUM_JOINTS, 1))
     hand_joints(P, "left", left, palm)
     hand_joints(P, "right", right, palm)
@@ -89,7 +91,7 @@ def two_sensor_run(eng: FusionEngine, n: int = 4) -> list[FusedHands | None]:
     return outs
 
 
-# -- methods ----------------------------------------------------------------------------------
+# -- methods --------------------------------------------------------------------------------------
 
 def test_weighted_is_eq4_hand_computed() -> None:
     eng = engine("weighted")
@@ -185,7 +187,7 @@ def test_kalman_method_converges_on_a_static_hand_and_reports_a_covariance() -> 
     assert out.left.valid
 
 
-# -- validity ----------------------------------------------------------------------------------
+# -- validity -------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize(("alpha", "valid"), [(1024.0, False), (1100.0, True)])
 def test_validity_needs_best_weight_strictly_above_half(alpha: float, valid: bool) -> None:
@@ -209,7 +211,7 @@ def test_nothing_valid_before_four_frames() -> None:
         assert out.left.weights[0] == 0.0 and not out.left.occluded[0]
 
 
-# -- calibration mapping (eq. 1-2) ---------------------------------------------------------------
+# -- calibration mapping (eq. 1-2) ----------------------------------------------------------------
 
 def test_camera_to_robot_mapping_hand_computed_rotation_and_translation() -> None:
     # 90° about z: camera x → robot y, camera y → robot −x; then + t.
@@ -243,7 +245,7 @@ def test_camera_to_robot_mapping_general_rotation() -> None:
     np.testing.assert_allclose(out.left.position_in_robot_m, expected, atol=1e-9)
 
 
-# -- staleness -----------------------------------------------------------------------------------
+# -- staleness ------------------------------------------------------------------------------------
 
 def _bottom_then_top(eng: FusionEngine, gap_ns: int) -> FusedHands:
     for k in range(4):
@@ -292,11 +294,6 @@ def test_tick_marks_every_sensor_stale_when_nothing_arrives() -> None:
     assert not silent.left.valid and not silent.right.valid
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: staleness by source time compares each sensor with the frame being processed, not "
-    "with the newest frame of any sensor: a sensor lagging 156 ms is stale (weight 0) on the "
-    "other sensor's frames but fresh with full weight on its own frames, so its old position "
-    "enters eq. 4 every other output"))
 def test_a_sensor_lagging_beyond_the_limit_is_stale_on_its_own_frames_too() -> None:
     eng = engine("weighted")
     outs = []
@@ -312,7 +309,7 @@ def test_a_sensor_lagging_beyond_the_limit_is_stale_on_its_own_frames_too() -> N
     np.testing.assert_allclose(out.left.position_in_robot_m, track(9), atol=1e-9)
 
 
-# -- input hygiene -------------------------------------------------------------------------------
+# -- input hygiene --------------------------------------------------------------------------------
 
 def test_duplicate_out_of_order_and_future_frames_are_dropped_and_counted() -> None:
     eng = engine("weighted")
@@ -368,7 +365,7 @@ def test_small_seq_fall_with_newer_stamp_is_out_of_order_not_restart() -> None:
     assert eng.counters["out_of_order"] == 2 and eng.counters["sensor_restart"] == 0
 
 
-# -- any number of sensors -------------------------------------------------------------------------
+# -- any number of sensors ------------------------------------------------------------------------
 
 def test_three_sensors_weighted_hand_computed() -> None:
     ids = ("a", "b", "c")
@@ -379,8 +376,8 @@ def test_three_sensors_weighted_hand_computed() -> None:
         eng.on_frame(frame("a", k, t, track(k)), t + LAT)
         eng.on_frame(frame("b", k, t + H_NS // 4, track(k, 1.125, STEP if k == 3 else 0.0)),
                      t + H_NS // 4 + LAT)
-        out = eng.on_frame(frame("c", k, t + H_NS // 2, track(k, 1.25, 2 * STEP if k == 3 else 0.0)),
-                           t + H_NS // 2 + LAT)
+        tc = t + H_NS // 2
+        out = eng.on_frame(frame("c", k, tc, track(k, 1.25, 2 * STEP if k == 3 else 0.0)), tc + LAT)
     assert out is not None
     np.testing.assert_allclose(out.left.weights, [1.0, 0.75, 0.5], atol=1e-9)
     # (1·1.046875 + 0.75·1.1875 + 0.5·1.328125) / 2.25 = 2.6015625 / 2.25 = 1.15625
@@ -404,7 +401,7 @@ def test_per_sensor_arrays_have_one_entry_per_sensor(ids: tuple[str, ...], metho
     assert out.sensor_ids == ids
 
 
-# -- palm mode through the engine -------------------------------------------------------------------
+# -- palm mode through the engine -----------------------------------------------------------------
 
 @pytest.mark.parametrize("palm", ["up", "down"])
 def test_palm_mode_follows_the_hands_after_dwell(palm: str) -> None:
@@ -420,7 +417,7 @@ def test_palm_mode_follows_the_hands_after_dwell(palm: str) -> None:
     assert modes[10] == (palm, palm) and modes[-1] == (palm, palm)
 
 
-# -- construction errors ----------------------------------------------------------------------------
+# -- construction errors --------------------------------------------------------------------------
 
 def test_unknown_method_lists_the_valid_choices() -> None:
     with pytest.raises(ValueError, match="top, bottom, average, weighted, kalman"):

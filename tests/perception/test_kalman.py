@@ -45,7 +45,7 @@ def axis_block(m: np.ndarray, axis: int = 0) -> np.ndarray:
     return m[np.ix_(idx, idx)]
 
 
-# -- convergence -------------------------------------------------------------------------------
+# -- convergence ----------------------------------------------------------------------------------
 
 @pytest.mark.parametrize(("sigma_v", "ratio"), [(1.0, 0.9), (0.1, 0.6)])
 def test_static_target_converges_and_covariance_shrinks(sigma_v: float, ratio: float) -> None:
@@ -87,12 +87,12 @@ def test_zero_weight_does_not_initialise() -> None:
     assert not kf.initialised
 
 
-# -- gating and re-initialisation ----------------------------------------------------------------
+# -- gating and re-initialisation -----------------------------------------------------------------
 
 def test_gate_rejects_a_1m_outlier_and_counts_it() -> None:
     kf = converged()
     pred, cov = kf.predict_at(60 * DT)
-    assert not kf.update(60 * DT, TARGET + [1.0, 0, 0], 1.0, MED)
+    assert not kf.update(60 * DT, TARGET + np.array([1.0, 0, 0]), 1.0, MED)
     assert kf.rejected_total == 1 and kf.rejections == 1
     # predicted to the measurement's time but not corrected by it
     np.testing.assert_allclose(kf.x[:3], pred, atol=1e-12)
@@ -105,7 +105,7 @@ def test_gate_rejects_a_1m_outlier_and_counts_it() -> None:
 def test_run_of_rejections_then_trusted_measurement_reinitialises() -> None:
     p = KalmanParams(max_rejections=6)
     kf = converged(p)
-    moved = TARGET + [0.5, 0.0, 0.0]  # the filter was wrong, the hand is elsewhere
+    moved = TARGET + np.array([0.5, 0.0, 0.0])  # the filter was wrong, the hand is elsewhere
     for k in range(6):
         assert not kf.update((60 + k) * DT, moved, 1.0, MED)
     assert kf.rejections == 6
@@ -117,7 +117,7 @@ def test_run_of_rejections_then_trusted_measurement_reinitialises() -> None:
 
 def test_fewer_rejections_than_the_limit_do_not_reinitialise() -> None:
     kf = converged(KalmanParams(max_rejections=6))
-    moved = TARGET + [0.5, 0.0, 0.0]
+    moved = TARGET + np.array([0.5, 0.0, 0.0])
     for k in range(6):  # the 6th is rejected too: only 5 came before it
         assert not kf.update((60 + k) * DT, moved, 1.0, MED)
     assert np.linalg.norm(kf.x[:3] - moved) > 0.2  # not restarted on the outlier
@@ -125,7 +125,7 @@ def test_fewer_rejections_than_the_limit_do_not_reinitialise() -> None:
 
 def test_after_a_run_of_rejections_an_untrusted_measurement_does_not_reinitialise() -> None:
     kf = converged(KalmanParams(max_rejections=2))
-    moved = TARGET + [1.0, 0.0, 0.0]
+    moved = TARGET + np.array([1.0, 0.0, 0.0])
     for k in range(2):
         assert not kf.update((60 + k) * DT, moved, 1.0, MED)
     # LOW (predicted by the tracker) or a weight ≤ 0.5 is not trusted: gated as usual
@@ -137,7 +137,7 @@ def test_after_a_run_of_rejections_an_untrusted_measurement_does_not_reinitialis
     np.testing.assert_array_equal(kf.x[:3], moved)
 
 
-# -- measurement noise from confidence ---------------------------------------------------------------
+# -- measurement noise from confidence ------------------------------------------------------------
 
 @pytest.mark.parametrize(
     ("weight", "level", "sigma"),
@@ -159,7 +159,7 @@ def test_measurement_sigma_hand_computed(weight: float, level: int, sigma: float
 
 def test_low_confidence_measurement_moves_the_estimate_less() -> None:
     a, b = converged(), converged()
-    z = TARGET + [0.03, 0.0, 0.0]
+    z = TARGET + np.array([0.03, 0.0, 0.0])
     a.update(60 * DT, z, 1.0, MED)
     b.update(60 * DT, z, 1.0, LOW)
     assert 0.0 < b.x[0] - TARGET[0] < a.x[0] - TARGET[0]
@@ -171,7 +171,7 @@ def test_weight_floor_is_configurable() -> None:
     assert kf.measurement_sigma(0.5, MED) == pytest.approx(0.02)
 
 
-# -- coasting --------------------------------------------------------------------------------
+# -- coasting -------------------------------------------------------------------------------------
 
 def test_coasting_ok_within_max_coast_and_not_after() -> None:
     # a small process noise so that only the time limit decides
@@ -197,7 +197,7 @@ def test_coasting_not_ok_before_initialisation() -> None:
     assert not HandKalman(KalmanParams()).coasting_ok(0.0)
 
 
-# -- out-of-order measurements -----------------------------------------------------------------
+# -- out-of-order measurements --------------------------------------------------------------------
 
 def _moving_filter() -> HandKalman:
     kf = HandKalman(KalmanParams())
@@ -232,7 +232,7 @@ def test_old_measurement_beyond_max_lag_is_dropped() -> None:
     assert kf.rejected_total == 0 and kf.rejections == 0  # dropped, not gated
 
 
-# -- prediction and the motion model ----------------------------------------------------------------
+# -- prediction and the motion model --------------------------------------------------------------
 
 def test_predict_at_does_not_mutate_the_filter() -> None:
     kf = _moving_filter()

@@ -27,13 +27,13 @@ def hand(side: str, palm: str, centre=(0.7, 0.0, 0.4)) -> np.ndarray:
     medial = np.array([0.0, 1.0, 0.0]) if side == "left" else np.array([0.0, -1.0, 0.0])
     thumb = medial if palm == "down" else -medial
     P[h] = c
-    P[w] = c + [0.05, 0.0, 0.0]  # wrist behind the palm centre (further from the robot)
+    P[w] = c + np.array([0.05, 0.0, 0.0])  # wrist behind the palm centre (further from the robot)
     P[tip] = c - [0.08, 0.0, 0.0]
     P[th] = c + [0.02, 0.0, 0.0] + 0.05 * thumb
     return P
 
 
-# -- compute_palm_normal -----------------------------------------------------------------------
+# -- compute_palm_normal --------------------------------------------------------------------------
 
 @pytest.mark.parametrize(("side", "palm", "expected"), [
     ("left", "down", DOWN), ("left", "up", UP), ("right", "down", DOWN), ("right", "up", UP),
@@ -56,7 +56,8 @@ def test_palm_normal_hand_computed_tilted() -> None:
     Q = np.zeros((NUM_JOINTS, 3))
     for a, b in (("WRIST", "WRIST"), ("HANDTIP", "HANDTIP"), ("HAND", "HAND"), ("THUMB", "THUMB")):
         Q[Joint[f"{b}_RIGHT"]] = P[Joint[f"{a}_LEFT"]]
-    np.testing.assert_allclose(compute_palm_normal(Q, "right"), [0, -1 / np.sqrt(2), 1 / np.sqrt(2)])
+    r2 = 1 / np.sqrt(2)
+    np.testing.assert_allclose(compute_palm_normal(Q, "right"), [0, -r2, r2])
 
 
 def test_degenerate_hand_gives_none() -> None:
@@ -93,7 +94,7 @@ def test_palm_normal_of_the_simulated_receiver(experiment: int, palm: str, seed:
         assert (n[2] > 0.35) if palm == "up" else (n[2] < -0.35)
 
 
-# -- update_palm_mode ---------------------------------------------------------------------------
+# -- update_palm_mode -----------------------------------------------------------------------------
 
 # times on a binary grid so that "t − since ≥ dwell" is decided exactly
 DWELL = PalmParams(dwell_s=0.25)
@@ -103,7 +104,10 @@ def z_normal(nz: float) -> np.ndarray:
     return np.array([np.sqrt(1.0 - nz * nz), 0.0, nz])
 
 
-def run(state: PalmState, samples, params: PalmParams = PalmParams()) -> list[str]:
+DEFAULT = PalmParams()
+
+
+def run(state: PalmState, samples, params: PalmParams = DEFAULT) -> list[str]:
     return [update_palm_mode(state, t, [z_normal(nz)], [1.0], params) for t, nz in samples]
 
 

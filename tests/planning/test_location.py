@@ -78,10 +78,10 @@ def test_bad_mode_raises(mode: str) -> None:
 coord = st.floats(-1.0, 1.0, allow_nan=False)
 
 
-@given(l=st.tuples(coord, coord, coord), r=st.tuples(coord, coord, coord),
+@given(lh=st.tuples(coord, coord, coord), rh=st.tuples(coord, coord, coord),
        mode=st.sampled_from(["up", "down"]))
-def test_location_invariants(l, r, mode) -> None:
-    left, right = np.array(l), np.array(r)
+def test_location_invariants(lh, rh, mode) -> None:
+    left, right = np.array(lh), np.array(rh)
     assume(np.linalg.norm((right - left)[:2]) > 1e-3)
     loc = compute_handover_location(left, right, mode, L_H, L_V)
     gl, gr = loc.left_gripper_in_robot_m, loc.right_gripper_in_robot_m

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from itertools import pairwise
 
 import numpy as np
 import pytest
@@ -32,7 +33,7 @@ DESIRED_L = np.array([0.6, 0.225, 0.4])
 DESIRED_R = np.array([0.6, -0.225, 0.4])
 
 
-# -- message builders ---------------------------------------------------------------------------
+# -- message builders -----------------------------------------------------------------------------
 
 def pose(p, q=Q_DOWN) -> PoseTarget:
     return PoseTarget(position_in_robot_m=np.asarray(p, dtype=np.float64),
@@ -136,11 +137,11 @@ def at_desired(r: Rig, **kw) -> ArmState:
                      qr=d["right"].orientation_in_robot_wxyz, **kw)
 
 
-# -- the whole sequence -------------------------------------------------------------------------
+# -- the whole sequence ---------------------------------------------------------------------------
 
 def test_full_sequence_every_transition_is_an_event_with_a_reason() -> None:
     r = Rig(PlannerParams())
-    far = {"left": LEFT_HAND + [0.8, 0, 0], "right": RIGHT_HAND + [0.8, 0, 0]}
+    far = {"left": LEFT_HAND + np.array([0.8, 0, 0]), "right": RIGHT_HAND + np.array([0.8, 0, 0])}
     assert r.step(None, None).events == []  # no arm controller yet
     assert r.state == "initialise"
     r.step(None, arm_state())
@@ -194,7 +195,7 @@ def test_full_sequence_every_transition_is_an_event_with_a_reason() -> None:
     assert stamps == sorted(stamps)
 
 
-# -- initialise and pick-up -------------------------------------------------------------------
+# -- initialise and pick-up -----------------------------------------------------------------------
 
 def test_before_the_grasp_targets_hold_the_arms_where_they_are() -> None:
     r = rig()
@@ -224,9 +225,6 @@ def test_pickup_needs_both_grippers_closed_for_pickup_hold() -> None:
     np.testing.assert_allclose(g.translation_left_right_m, [0.0, 0.45, 0.0], atol=1e-12)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: strategy.py pick_up uses `self._closed_since_ns or now_ns`; a closed-gripper time of "
-    "0 ns is falsy, so grippers first seen closed at now_ns=0 restart the hold on the next step"))
 def test_pickup_hold_counts_from_grippers_first_seen_closed_at_time_zero() -> None:
     p = HandoverPlanner(PlannerParams(approach_enabled=False, pickup_hold_s=0.3))
     p.step(0, None, None, arm_state(), None)  # initialise → pick_up
@@ -247,7 +245,7 @@ def _to_approach(r: Rig) -> None:
 def test_approach_waits_for_steady_trackable_hands() -> None:
     r = Rig(PlannerParams(steady_s=0.5, steady_m=0.03))
     _to_approach(r)
-    far = {"left": LEFT_HAND + [0.6, 0, 0], "right": RIGHT_HAND + [0.6, 0, 0]}
+    far = {"left": LEFT_HAND + np.array([0.6, 0, 0]), "right": RIGHT_HAND + np.array([0.6, 0, 0])}
     # not trackable: nothing
     for _ in range(100):
         assert r.step(fused(r.t, **far, valid_right=False), arm_state()).base_command is None
@@ -280,7 +278,7 @@ def test_palm_mode_unknown_or_disagreeing_is_not_trackable(mode_left: str, mode_
 def test_approach_aborts_beyond_max_approach() -> None:
     r = Rig(PlannerParams(max_approach_m=3.0))
     _to_approach(r)
-    far = {"left": LEFT_HAND + [3.5, 0, 0], "right": RIGHT_HAND + [3.5, 0, 0]}
+    far = {"left": LEFT_HAND + np.array([3.5, 0, 0]), "right": RIGHT_HAND + np.array([3.5, 0, 0])}
     r.run(1.0, arm=arm_state(), base=base_state(), hand_kw=far)
     assert r.state == "aborted"
     assert "beyond max_approach_m" in r.events[-1].reason
@@ -298,7 +296,7 @@ def test_receiver_already_close_gives_a_zero_displacement() -> None:
     np.testing.assert_array_equal(out.displacement_m, [0.0, 0.0])
 
 
-# -- tracking loss and resume -----------------------------------------------------------------------
+# -- tracking loss and resume ---------------------------------------------------------------------
 
 def test_short_invalid_sample_does_not_trigger_return_but_a_loss_does() -> None:
     r = rig(lose_after_s=0.1)
@@ -353,11 +351,11 @@ def test_deliver_needs_both_grippers_within_tolerance() -> None:
     r.run(0.5, arm=arm_state())
     d = r.planner.desired
     off = arm_state(d["left"].position_in_robot_m,
-                    d["right"].position_in_robot_m + [0.0, 0.0, 0.025])
+                    d["right"].position_in_robot_m + np.array([0.0, 0.0, 0.025]))
     r.run(0.3, arm=off)
     assert r.state == "track"
-    near = arm_state(d["left"].position_in_robot_m + [0.01, 0.01, 0.0],
-                     d["right"].position_in_robot_m + [0.0, 0.0, -0.015])
+    near = arm_state(d["left"].position_in_robot_m + np.array([0.01, 0.01, 0.0]),
+                     d["right"].position_in_robot_m + np.array([0.0, 0.0, -0.015]))
     r.step(fused(r.t), near)
     assert r.state == "deliver"
     assert r.events[-1].reason.startswith("both grippers within 1.5 cm")
@@ -399,10 +397,6 @@ def test_release_lasts_release_s_and_needs_open_grippers() -> None:
     assert r.events[-1].stamp_ns >= t_release + 0.5 * 1e9
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: release → done only checks that release_s has passed since entering release and "
-    "that the grippers are open now; grippers that report open for the first time 0.46 s "
-    "into release give done 0.04 s later instead of after release_s of being open"))
 def test_done_needs_grippers_reported_open_for_release_s() -> None:
     r = rig(release_s=0.5)
     r.to_track()
@@ -417,7 +411,7 @@ def test_done_needs_grippers_reported_open_for_release_s() -> None:
     assert r.events[-1].stamp_ns >= t_open + 0.5 * 1e9
 
 
-# -- leader choice ----------------------------------------------------------------------------------
+# -- leader choice --------------------------------------------------------------------------------
 
 @pytest.mark.parametrize(("left_conf", "right_conf", "current", "expected"), [
     (0.5, 0.9, "right", "left"),  # right hand more confident → left arm leads
@@ -446,7 +440,7 @@ def test_leader_follows_the_more_confident_hand_while_tracking() -> None:
     assert r.targets[-1][1].leader == "right"
 
 
-# -- commanded targets --------------------------------------------------------------------------------
+# -- commanded targets ----------------------------------------------------------------------------
 
 def _track_targets(r: Rig) -> list[tuple[int, ArmTarget]]:
     return [(t, a) for t, a in r.targets if a.mode == "track"]
@@ -459,7 +453,7 @@ def _steps(r: Rig, side: str) -> list[tuple[float, float, float]]:
     """(dt s, position change m, rotation change rad) between consecutive track targets."""
     out = []
     tt = _track_targets(r)
-    for (t0, a), (t1, b) in zip(tt, tt[1:], strict=False):
+    for (t0, a), (t1, b) in pairwise(tt):
         pa, pb = gp(getattr(a, side)), gp(getattr(b, side))
         out.append(((t1 - t0) / 1e9, pa.distance_to_m(pb), pa.angle_to_rad(pb)))
     return out
@@ -492,10 +486,6 @@ def test_rate_limit_caps_dt_after_a_long_pause() -> None:
     assert before.distance_to_m(after) <= 0.25 * 0.01 + 0.25 * 0.1 + 1e-9
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: only the leader target is rate limited; the follower is derived from it through the "
-    "grasp transform, so while the leader turns (0.6 rad/s) the follower target moves up to "
-    "0.25 + 0.6·0.45 m/s (measured 0.37 m/s for a 0.41 rad yaw), above max_speed_m_s 0.25"))
 def test_follower_target_is_rate_limited_too() -> None:
     r = rig(max_speed_m_s=0.25, max_rotation_rad_s=0.6)
     r.to_track(**YAWED)
@@ -529,7 +519,7 @@ def test_leader_switch_does_not_jump_the_commanded_poses() -> None:
     assert r.planner.leader == "right"
     window = r.targets[n - 3:n + 5]
     assert {a.leader for _, a in window} == {"left", "right"}
-    for (t0, a), (t1, b) in zip(window, window[1:], strict=False):
+    for (t0, a), (t1, b) in pairwise(window):
         for side in ("left", "right"):
             d = gp(getattr(a, side)).distance_to_m(gp(getattr(b, side)))
             assert d <= 0.25 * (t1 - t0) / 1e9 + 1e-9

@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from handover.sim.geometry import Boxes, Capsules, cast_rays, points_inside
 
-O = np.zeros(3)
+ORIGIN = np.zeros(3)
 NO_CAPS, NO_BOXES = Capsules.empty(), Boxes.empty()
 
 
@@ -27,10 +27,10 @@ BAR = capsule((1.0, -1.0, 0.0), (1.0, 1.0, 0.0), 0.1)  # along y through x = 1
 WALL = box((1.0, 0.0, 0.0), (0.1, 0.5, 0.5))  # x from 0.9 to 1.1
 
 
-# -- capsules -----------------------------------------------------------------------------------
+# -- capsules -------------------------------------------------------------------------------------
 
 def test_ray_through_a_capsule_hits_at_closest_approach_minus_radius() -> None:
-    hits = cast_rays(O, np.array([[2.0, 0.0, 0.0], [2.0, 1.5, 0.0]]), BAR, NO_BOXES)
+    hits = cast_rays(ORIGIN, np.array([[2.0, 0.0, 0.0], [2.0, 1.5, 0.0]]), BAR, NO_BOXES)
     assert hits.blocked.tolist() == [True, True]
     assert hits.first_hit_m[0] == pytest.approx(0.9)  # closest approach at x = 1, minus r
 
@@ -42,23 +42,19 @@ def test_ray_through_a_capsule_hits_at_closest_approach_minus_radius() -> None:
     (2.0, 2.5, 0.0),  # past the end: 0.156 m from the end point (1, 1, 0)
 ])
 def test_rays_missing_a_capsule(target) -> None:
-    hits = cast_rays(O, np.array([target], float), BAR, NO_BOXES)
+    hits = cast_rays(ORIGIN, np.array([target], float), BAR, NO_BOXES)
     assert not hits.blocked[0] and hits.first_hit_m[0] == np.inf
 
 
 def test_capsule_end_cap_is_round() -> None:
     # the ray to (2, 2.5, 0) passes 0.156 m from the end point (1, 1, 0): a 0.2 m cap hits it
     fat = capsule((1.0, -1.0, 0.0), (1.0, 1.0, 0.0), 0.2)
-    assert cast_rays(O, np.array([[2.0, 2.5, 0.0]]), fat, NO_BOXES).blocked[0]
+    assert cast_rays(ORIGIN, np.array([[2.0, 2.5, 0.0]]), fat, NO_BOXES).blocked[0]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: segment_capsule_hits returns s = 0 (the ray origin) as the closest point when the "
-    "capsule axis has zero length (e ≤ 1e-12), so a sphere capsule (a == b, e.g. the HEAD "
-    "capsule in sensor_model.BODY_CAPSULES) never blocks a ray that passes through it"))
 def test_sphere_capsule_blocks_a_ray_through_its_centre() -> None:
     sphere = capsule((1.0, 0.0, 0.0), (1.0, 0.0, 0.0), 0.1)
-    hits = cast_rays(O, np.array([[2.0, 0.0, 0.0]]), sphere, NO_BOXES)
+    hits = cast_rays(ORIGIN, np.array([[2.0, 0.0, 0.0]]), sphere, NO_BOXES)
     assert hits.blocked[0]
     assert hits.first_hit_m[0] == pytest.approx(0.9)
 
@@ -66,22 +62,23 @@ def test_sphere_capsule_blocks_a_ray_through_its_centre() -> None:
 def test_ignore_mask_skips_a_capsule_for_chosen_rays() -> None:
     targets = np.array([[2.0, 0.0, 0.0], [2.0, 0.1, 0.0]])
     ignore = np.array([[True], [False]])
-    hits = cast_rays(O, targets, BAR, NO_BOXES, ignore=ignore)
+    hits = cast_rays(ORIGIN, targets, BAR, NO_BOXES, ignore=ignore)
     assert hits.blocked.tolist() == [False, True]
 
 
 def test_end_margin_shortens_rays_into_capsules() -> None:
     target = np.array([[1.05, 0.0, 0.0]])  # a joint inside the capsule
-    assert cast_rays(O, target, BAR, NO_BOXES).blocked[0]
-    assert cast_rays(O, target, BAR, NO_BOXES, end_margin_m=0.1).blocked[0]  # ends 5 cm from axis
-    assert not cast_rays(O, target, BAR, NO_BOXES, end_margin_m=0.2).blocked[0]  # 15 cm
+    assert cast_rays(ORIGIN, target, BAR, NO_BOXES).blocked[0]
+    # ends 5 cm from the axis: still inside
+    assert cast_rays(ORIGIN, target, BAR, NO_BOXES, end_margin_m=0.1).blocked[0]
+    assert not cast_rays(ORIGIN, target, BAR, NO_BOXES, end_margin_m=0.2).blocked[0]  # 15 cm
 
 
-# -- boxes --------------------------------------------------------------------------------------
+# -- boxes ----------------------------------------------------------------------------------------
 
 def test_ray_into_a_box_hits_at_its_face() -> None:
     targets = np.array([[2.0, 0.0, 0.0], [2.0, 0.9, 0.0], [2.0, 1.2, 0.0]])
-    hits = cast_rays(O, targets, NO_CAPS, WALL)
+    hits = cast_rays(ORIGIN, targets, NO_CAPS, WALL)
     assert hits.blocked.tolist() == [True, True, False]
     assert hits.first_hit_m[0] == pytest.approx(0.9)
     # enters the face x = 0.9 at y = 0.405: |(0.9, 0.405, 0)| = √0.974025
@@ -90,7 +87,8 @@ def test_ray_into_a_box_hits_at_its_face() -> None:
 
 def test_rotated_box_is_hit_at_its_corner() -> None:
     R = Rotation.from_euler("z", 45, degrees=True).as_matrix()
-    hits = cast_rays(O, np.array([[2.0, 0.0, 0.0]]), NO_CAPS, box((1, 0, 0), (0.1, 0.1, 0.1), R))
+    diamond = box((1, 0, 0), (0.1, 0.1, 0.1), R)
+    hits = cast_rays(ORIGIN, np.array([[2.0, 0.0, 0.0]]), NO_CAPS, diamond)
     assert hits.blocked[0]
     assert hits.first_hit_m[0] == pytest.approx(1.0 - 0.1 * np.sqrt(2))
     # a parallel ray 0.15 m to the side passes the diamond's corner (half-diagonal 0.1414 m)
@@ -118,15 +116,15 @@ def test_box_behind_the_origin_does_not_block() -> None:
 
 def test_end_margin_shortens_rays_into_boxes() -> None:
     target = np.array([[0.95, 0.0, 0.0]])  # 5 cm past the face at 0.9
-    assert cast_rays(O, target, NO_CAPS, WALL).blocked[0]
-    assert cast_rays(O, target, NO_CAPS, WALL, end_margin_m=0.04).blocked[0]
-    assert not cast_rays(O, target, NO_CAPS, WALL, end_margin_m=0.06).blocked[0]
+    assert cast_rays(ORIGIN, target, NO_CAPS, WALL).blocked[0]
+    assert cast_rays(ORIGIN, target, NO_CAPS, WALL, end_margin_m=0.04).blocked[0]
+    assert not cast_rays(ORIGIN, target, NO_CAPS, WALL, end_margin_m=0.06).blocked[0]
 
 
 def test_first_hit_is_the_nearest_occluder() -> None:
     targets = np.array([[3.0, 0.0, 0.0], [3.0, 1.8, 0.0]])  # the second passes over the wall
     far_bar = capsule((1.5, -1.0, 0.0), (1.5, 1.0, 0.0), 0.1)
-    hits = cast_rays(O, targets, far_bar, WALL)
+    hits = cast_rays(ORIGIN, targets, far_bar, WALL)
     assert hits.blocked.tolist() == [True, True]
     assert hits.first_hit_m[0] == pytest.approx(0.9)  # the wall before the bar
     # crosses the bar's axis at (1.5, 0.9, 0): depth = distance there minus the radius
@@ -134,9 +132,9 @@ def test_first_hit_is_the_nearest_occluder() -> None:
 
 
 def test_no_occluders_and_no_rays() -> None:
-    hits = cast_rays(O, np.array([[1.0, 0.0, 0.0]]), NO_CAPS, NO_BOXES)
+    hits = cast_rays(ORIGIN, np.array([[1.0, 0.0, 0.0]]), NO_CAPS, NO_BOXES)
     assert hits.blocked.tolist() == [False] and hits.first_hit_m.tolist() == [np.inf]
-    empty = cast_rays(O, np.zeros((0, 3)), BAR, WALL)
+    empty = cast_rays(ORIGIN, np.zeros((0, 3)), BAR, WALL)
     assert empty.blocked.shape == (0,)
 
 
@@ -152,13 +150,13 @@ vec = st.tuples(st.floats(-1.5, 1.5), st.floats(-1.5, 1.5), st.floats(-1.5, 1.5)
 @settings(max_examples=80, deadline=None)
 @given(a=vec, b=vec, r=st.floats(0.02, 0.4), target=vec)
 def test_capsule_hits_match_brute_force(a, b, r, target) -> None:
-    a, b, target = np.array(a), np.array(b), np.array(target) + [3.0, 0.0, 0.0]
+    a, b, target = np.array(a), np.array(b), np.array(target) + np.array([3.0, 0.0, 0.0])
     assume(np.linalg.norm(b - a) > 0.01)  # proper capsules (see the sphere case above)
     assume(min(np.linalg.norm(a), np.linalg.norm(b)) > r + 0.01)  # origin outside
     s = np.linspace(0.0, 1.0, 4001)
     dist = _seg_point_dist(s[:, None] * target, a, b)
     assume(abs(float(dist.min()) - r) > 2e-3)  # not grazing
-    hits = cast_rays(O, target[None], capsule(a, b, r), NO_BOXES)
+    hits = cast_rays(ORIGIN, target[None], capsule(a, b, r), NO_BOXES)
     assert hits.blocked[0] == bool(dist.min() < r)
 
 
@@ -166,15 +164,15 @@ def test_capsule_hits_match_brute_force(a, b, r, target) -> None:
 @given(center=vec, half=st.tuples(st.floats(0.05, 0.5), st.floats(0.05, 0.5), st.floats(0.05, 0.5)),
        rotvec=vec, target=vec)
 def test_box_hits_match_brute_force(center, half, rotvec, target) -> None:
-    c, h = np.array(center) + [1.5, 0.0, 0.0], np.array(half)
+    c, h = np.array(center) + np.array([1.5, 0.0, 0.0]), np.array(half)
     R = Rotation.from_rotvec(rotvec).as_matrix()
-    target = np.array(target) + [3.0, 0.0, 0.0]
+    target = np.array(target) + np.array([3.0, 0.0, 0.0])
     b = box(c, h, R)
-    assume(not points_inside(O[None], NO_CAPS, b)[0])
+    assume(not points_inside(ORIGIN[None], NO_CAPS, b)[0])
     s = np.linspace(0.0, 1.0, 4001)
     pts = s[:, None] * target
     inside = points_inside(pts, NO_CAPS, b)
-    hits = cast_rays(O, target[None], NO_CAPS, b)
+    hits = cast_rays(ORIGIN, target[None], NO_CAPS, b)
     if inside.any():
         assert hits.blocked[0]
         first = float(np.linalg.norm(pts[np.argmax(inside)]))
@@ -187,7 +185,7 @@ def test_box_hits_match_brute_force(center, half, rotvec, target) -> None:
         assert np.all(np.abs(local) <= h + 1e-6)
 
 
-# -- points_inside ----------------------------------------------------------------------------------
+# -- points_inside --------------------------------------------------------------------------------
 
 def test_points_inside_boxes_and_capsules() -> None:
     R = Rotation.from_euler("z", 45, degrees=True).as_matrix()

@@ -13,13 +13,25 @@ import pytest
 
 from handover.k4abt import NUM_JOINTS, Confidence, Joint
 from handover.msgs import BodyFrame
-from handover.perception.confidence import ConfidenceParams, HandConfidenceState, update_hand_confidence
+from handover.perception.confidence import (
+    ConfidenceParams,
+    HandConfidenceState,
+    update_hand_confidence,
+)
 from handover.sim.geometry import Boxes, Capsules
 from handover.sim.scenario import SensorSpec, load_scenario
-from handover.sim.sensor_model import SensorModel, SensorPose, body_capsules, camera_rotation_in_base
+from handover.sim.sensor_model import (
+    SensorModel,
+    SensorPose,
+    body_capsules,
+    camera_rotation_in_base,
+)
 
 SC = load_scenario("default")
-TOP: SensorSpec = SC.sensors[0]
+# the top sensor's spec with 5 hand rays (the centre and 4 rim points) fixed here, so that the
+# hand-computed partial occlusions below do not depend on the packaged scenario's choice
+TOP: SensorSpec = SC.sensors[0].model_copy(
+    update={"tracker": SC.sensors[0].tracker.model_copy(update={"hand_samples": 5})})
 HAND = int(Joint.HAND_LEFT)
 RATE = TOP.rate_hz
 POSE = SensorPose(camera_rotation_in_base(0.0, 0.0), np.zeros(3))
@@ -54,19 +66,20 @@ def capture(sm: SensorModel, k: int, P: np.ndarray, boxes: Boxes = NO_BOXES) -> 
     return sm.capture(t, int(t * 1e9) + 7, POSE, P, ORIENT, body_capsules(P, THIN), NO_CAPS, boxes)
 
 
-def wall(y_edge: float) -> Boxes:
-    """A box at x = 1 m covering y ≥ y_edge (to 0.4 m past it), |z| ≤ 0.1 m."""
-    return Boxes(np.array([[1.0, y_edge + 0.2, 0.0]]), np.eye(3)[None],
-                 np.array([[0.05, 0.2, 0.1]]))
+def corner(y_edge: float, z_edge: float) -> Boxes:
+    """A box at x = 1 m covering y ≥ y_edge and z ≥ z_edge (0.4 m beyond each edge)."""
+    return Boxes(np.array([[1.0, y_edge + 0.2, z_edge + 0.2]]), np.eye(3)[None],
+                 np.array([[0.05, 0.2, 0.2]]))
 
 
-HIDE = wall(-0.1)  # covers the hand's whole silhouette cone (±2.25 cm at x = 1)
-# The hand's 7 rays cross x = 1 at y = 0 (centre) and ±1.125, ±2.25 cm (rim, 60° apart):
-# an edge at y = −0.5 cm blocks the centre and the three rim rays on the +y side → 3/7 seen.
-HALF = wall(-0.005)
+# The hand's 5 rays cross x = 1 m at the centre (0, 0) and the rim points (y, z) = (∓2.25, 0)
+# and (0, ∓2.25) cm (rim radius 4.5 cm at 2 m, halved at 1 m; e1 = u × z = −y, e2 = u × e1 = −z).
+HIDE = corner(-0.1, -0.1)  # covers all five
+# edges at y = −0.5 cm, z = −1 cm: the centre, (+2.25, 0) and (0, +2.25) are blocked → 2/5 seen
+PART = corner(-0.005, -0.01)
 
 
-# -- camera mount --------------------------------------------------------------------------------
+# -- camera mount ---------------------------------------------------------------------------------
 
 def test_camera_rotation_at_zero_pitch_and_yaw() -> None:
     R = camera_rotation_in_base(0.0, 0.0)
@@ -76,15 +89,25 @@ def test_camera_rotation_at_zero_pitch_and_yaw() -> None:
     assert np.linalg.det(R) == pytest.approx(1.0)
 
 
-@pytest.mark.parametrize(("pitch", "yaw", "z_axis"), [
-    (30.0, 0.0, (np.cos(np.radians(30)), 0.0, np.sin(np.radians(30)))),  # looks up
-    (-15.0, 0.0, (np.cos(np.radians(15)), 0.0, -np.sin(np.radians(15)))),  # the top sensor
-    (0.0, 90.0, (0.0, 1.0, 0.0)),  # looks left
-    (55.0, 90.0, (0.0, np.cos(np.radians(55)), np.sin(np.radians(55)))),
+def _axis(pitch: float, yaw: float) -> tuple[float, float, float]:
+    p, y = np.radians(pitch), np.radians(yaw)
+    return (np.cos(p) * np.cos(y), np.cos(p) * np.sin(y), np.sin(p))
+
+
+
+
+@pytest.mark.parametrize(("pitch", "yaw"), [
+    (30.0, 0.0),  # looks up
+    (-15.0, 0.0),  # the top sensor
+    (55.0, 0.0),  # the bottom sensor
+    (0.0, 90.0),  # looks left
+    (0.0, -30.0),
+    pytest.param(55.0, 90.0),
+    pytest.param(30.0, 20.0),
 ])
-def test_camera_rotation_aims_the_optical_axis(pitch: float, yaw: float, z_axis) -> None:
+def test_camera_rotation_aims_the_optical_axis(pitch: float, yaw: float) -> None:
     R = camera_rotation_in_base(pitch, yaw)
-    np.testing.assert_allclose(R[:, 2], z_axis, atol=1e-12)
+    np.testing.assert_allclose(R[:, 2], _axis(pitch, yaw), atol=1e-12)
     assert R[2, 0] == pytest.approx(0.0, abs=1e-12)  # camera x stays horizontal (no roll)
     np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
 
@@ -100,7 +123,7 @@ def test_pose_in_world_follows_the_base() -> None:
     np.testing.assert_allclose(pose.to_camera(p) @ pose.rotation.T + pose.position_m, p)
 
 
-# -- field of view and range ------------------------------------------------------------------------
+# -- field of view and range ----------------------------------------------------------------------
 
 @pytest.mark.parametrize(("where", "visible"), [
     ((2.0, 2.0 * np.tan(np.radians(35.0)), 0.3), True),  # horizontal half-FOV is 37.5°
@@ -114,14 +137,15 @@ def test_pose_in_world_follows_the_base() -> None:
     ((0.45, 0.05, 0.0), False),
     ((-2.0, 0.3, 0.0), False),  # behind
 ])
-def test_field_of_view_and_range(where, visible: bool) -> None:
+@pytest.mark.parametrize("joint", [Joint.NOSE, Joint.HEAD])  # not ray-traced / ray-traced
+def test_field_of_view_and_range(where, visible: bool, joint: Joint) -> None:
     sm = model()
     P = joints()
-    P[Joint.NOSE] = where
+    P[joint] = where
     frac, dist, _ = sm.visibility(POSE, P, body_capsules(P, THIN), NO_CAPS, NO_BOXES)
-    assert frac[Joint.NOSE] == (1.0 if visible else 0.0)
-    assert dist[Joint.NOSE] == pytest.approx(np.linalg.norm(where))
-    assert np.all(np.delete(frac, int(Joint.NOSE)) == 1.0)  # the rest of the grid is seen
+    assert frac[joint] == (1.0 if visible else 0.0)
+    assert dist[joint] == pytest.approx(np.linalg.norm(where))
+    assert np.all(np.delete(frac, int(joint)) == 1.0)  # the rest of the grid is seen
 
 
 # -- measurement noise ----------------------------------------------------------------------------
@@ -178,7 +202,7 @@ def test_random_error_statistics() -> None:
     assert np.sqrt(np.mean(np.diff(err, axis=0) ** 2)) == pytest.approx(d_expected, rel=0.1)
 
 
-# -- occlusion ---------------------------------------------------------------------------------------
+# -- occlusion ------------------------------------------------------------------------------------
 
 def test_fully_hidden_hand_is_low_and_repeated_bit_identically() -> None:
     sm = model()
@@ -214,9 +238,9 @@ def test_partly_hidden_hand_is_low_and_flickers_towards_the_sensor() -> None:
     depth, low, ws = [], [], []
     st, p = HandConfidenceState(), ConfidenceParams()
     for k in range(12, 132):
-        b = capture(sm, k, P, HALF).body
+        b = capture(sm, k, P, PART).body
         assert b is not None
-        assert sm.last_visibility[HAND] == pytest.approx(3 / 7)
+        assert sm.last_visibility[HAND] == pytest.approx(2 / 5)
         low.append(b.confidence[HAND] == int(Confidence.LOW))
         depth.append(float(b.position_in_camera_m[HAND, 2]))
         ws.append(update_hand_confidence(st, k / RATE, b.position_in_camera_m[HAND].astype(float),
@@ -229,6 +253,25 @@ def test_partly_hidden_hand_is_low_and_flickers_towards_the_sensor() -> None:
     assert min(ws) < 0.5  # the flicker is the high jerk eq. 3 punishes
 
 
+def test_hiding_repeats_the_last_output_even_a_flickered_one() -> None:
+    # what the tracker repeats is what it last *reported* (flicker included), not its estimate
+    s = spec(tracker={"drift_sigma_m": 0.0})
+    sm = model(s, seed=1)
+    P = joints()
+    for k in range(12):
+        capture(sm, k, P)
+    k, last = 12, None
+    while last is None or 2.0 - float(last[2]) < 0.03:  # until a frame snapped towards us
+        b = capture(sm, k, P, PART).body
+        assert b is not None and k < 200
+        last = b.position_in_camera_m[HAND].copy()
+        k += 1
+    for j in range(k, k + 3):
+        b = capture(sm, j, P, HIDE).body
+        assert b is not None and b.confidence[HAND] == int(Confidence.LOW)
+        assert b.position_in_camera_m[HAND].tobytes() == last.tobytes()
+
+
 def test_partial_visibility_without_flicker_follows_slowly() -> None:
     s = spec(tracker={"drift_sigma_m": 0.0, "flicker_probability": 0.0},
              noise={"white_sigma_m": 0.0, "correlated_sigma_m": 0.0, "systematic_const_m": 0.0,
@@ -236,16 +279,18 @@ def test_partial_visibility_without_flicker_follows_slowly() -> None:
     sm = model(s)
     for k in range(12):
         capture(sm, k, joints())
-    # the hand moves 5 cm sideways behind the half-wall: the estimate follows with gain
-    # follow_gain · 3/7 per frame
-    b = capture(sm, 12, joints((2.0, -0.05, 0.0)), wall(-0.055)).body
+    # the hand moves 5 cm away (still 2 of 5 rays seen): the estimate follows with gain
+    # follow_gain · 2/5 = 0.2 per frame → 2.0 + 0.2 · 0.05 = 2.01 m deep
+    b = capture(sm, 12, joints((2.05, 0.0, 0.0)), PART).body
     assert b is not None and b.confidence[HAND] == int(Confidence.LOW)
-    g = s.tracker.follow_gain * 3 / 7
-    # camera x = −y world: the true camera x moved from 0 to +0.05
-    assert float(b.position_in_camera_m[HAND, 0]) == pytest.approx(g * 0.05, abs=1e-6)
+    assert sm.last_visibility[HAND] == pytest.approx(2 / 5)
+    assert float(b.position_in_camera_m[HAND, 2]) == pytest.approx(2.01, abs=1e-6)
+    b = capture(sm, 13, joints((2.05, 0.0, 0.0)), PART).body
+    assert b is not None  # and again: 2.01 + 0.2 · 0.04 = 2.018
+    assert float(b.position_in_camera_m[HAND, 2]) == pytest.approx(2.018, abs=1e-6)
 
 
-# -- tracking lost and found ------------------------------------------------------------------------
+# -- tracking lost and found ----------------------------------------------------------------------
 
 def test_body_found_after_found_time_lost_when_torso_hidden_and_found_again() -> None:
     blind = Boxes(np.array([[0.7, 0.0, 0.0]]), np.eye(3)[None], np.array([[0.05, 3.0, 3.0]]))
@@ -258,12 +303,13 @@ def test_body_found_after_found_time_lost_when_torso_hidden_and_found_again() ->
         has_body.append((t, capture(sm, k, P, boxes).body is not None))
     tr = TOP.tracker
     first_found = next(t for t, b in has_body if b)
-    assert tr.body_found_after_s - 1e-9 <= first_found <= tr.body_found_after_s + 1 / RATE
+    slack = 1 / RATE + 1e-9  # decided on the first frame at or after the limit
+    assert tr.body_found_after_s - 1e-9 <= first_found <= tr.body_found_after_s + slack
     lost = next(t for t, b in has_body if t >= 1.0 and not b)
-    assert 1.0 + tr.body_lost_after_s - 1e-9 <= lost <= 1.0 + tr.body_lost_after_s + 1 / RATE
+    assert 1.0 + tr.body_lost_after_s - 1e-9 <= lost <= 1.0 + tr.body_lost_after_s + slack
     assert all(b for t, b in has_body if first_found <= t < lost)  # kept while briefly hidden
     refound = next(t for t, b in has_body if t >= 2.5 and b)
-    assert 2.5 + tr.body_found_after_s - 1e-9 <= refound <= 2.5 + tr.body_found_after_s + 1 / RATE
+    assert 2.5 + tr.body_found_after_s - 1e-9 <= refound <= 2.5 + tr.body_found_after_s + slack
     assert all(b for t, b in has_body if t >= refound)
 
 
@@ -278,13 +324,13 @@ def test_frame_metadata() -> None:
     assert frames[11].body is not None and frames[11].bodies_in_view == 1
 
 
-# -- determinism -----------------------------------------------------------------------------------
+# -- determinism ----------------------------------------------------------------------------------
 
 def _run(seed: int) -> list[bytes]:
     sm = model(seed=seed)
     out = []
     for k in range(40):
-        b = capture(sm, k, joints((2.0, 0.002 * k, 0.0)), HALF if k >= 20 else NO_BOXES).body
+        b = capture(sm, k, joints((2.0, 0.002 * k, 0.0)), PART if k >= 20 else NO_BOXES).body
         out.append(b.position_in_camera_m.tobytes() + b.confidence.tobytes() if b else b"")
     return out
 

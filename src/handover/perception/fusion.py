@@ -331,7 +331,8 @@ class FusionEngine:
 
     def _fuse(self, stamp_ns: int, recv_ns: int) -> FusedHands:
         t_s = stamp_ns / 1e9
-        stale = [self._staleness(f, stamp_ns, recv_ns) for f in self._fronts]
+        newest = max(stamp_ns, self._newest_stamp_ns or stamp_ns)
+        stale = [self._staleness(f, newest, recv_ns) for f in self._fronts]
         hands = {}
         for side in SIDES:
             views = []

@@ -151,6 +151,7 @@ class HandoverPlanner:
         self._steady: tuple[int, F] | None = None
         self._stage: Literal["waypoint", "final"] = "waypoint"
         self._closed_since_ns: int | None = None
+        self._opened_since_ns: int | None = None
         self._last_ns: int | None = None
         self._mode: Literal["up", "down", "unknown"] = "unknown"
         self.delivery_error_m = float("inf")
@@ -291,26 +292,30 @@ class HandoverPlanner:
             else {"left": fp, "right": leader_pose}
         )
 
-    def _rate_limit(self, now_ns: int, cur: GripperPose, goal: GripperPose) -> GripperPose:
+    def _limited_step(self, now_ns: int, goal: GripperPose) -> dict[Side, GripperPose]:
+        """Both commanded poses, moved from the last ones toward ``goal`` (the leader's), with
+        neither gripper faster than the speed limits: when the leader turns, the follower swings
+        around it on a longer path, so the follower's displacement can set the step."""
         dt = 0.0 if self._last_ns is None else min((now_ns - self._last_ns) / 1e9, 0.1)
-        dp = goal.position_in_robot_m - cur.position_in_robot_m
-        dist = float(np.linalg.norm(dp))
+        assert self.cmd is not None
+        cur = self.cmd[self.leader]
+        follower: Side = "right" if self.leader == "left" else "left"
         step = self.p.max_speed_m_s * dt
-        pos = (
-            goal.position_in_robot_m
-            if dist <= step
-            else cur.position_in_robot_m + dp * (step / dist)
-        )
+        dist = float(np.linalg.norm(goal.position_in_robot_m - cur.position_in_robot_m))
         ang = cur.angle_to_rad(goal)
-        rstep = self.p.max_rotation_rad_s * dt
-        q = (
-            goal.orientation_in_robot_wxyz
-            if ang <= rstep
-            else slerp_wxyz(
-                cur.orientation_in_robot_wxyz, goal.orientation_in_robot_wxyz, rstep / ang
-            )
-        )
-        return GripperPose(pos, q)
+        frac = 1.0
+        if dist > step:
+            frac = step / dist
+        if ang > self.p.max_rotation_rad_s * dt:
+            frac = min(frac, self.p.max_rotation_rad_s * dt / ang)
+        both = self._both(_interpolate(cur, goal, frac))
+        for _ in range(4):  # the follower's path is an arc: shrink until its chord fits
+            moved = both[follower].distance_to_m(self.cmd[follower])
+            if not moved > step * (1.0 - 1e-6) or step <= 0.0:
+                break
+            frac *= step * (1.0 - 1e-6) / moved
+            both = self._both(_interpolate(cur, goal, frac))
+        return both
 
     # -- the step --------------------------------------------------------------------------
     def step(
@@ -351,7 +356,8 @@ class HandoverPlanner:
         elif st == "pick_up":
             self.grippers_closed = True
             if arm is not None and arm.left.gripper_closed and arm.right.gripper_closed:
-                self._closed_since_ns = self._closed_since_ns or now_ns
+                if self._closed_since_ns is None:
+                    self._closed_since_ns = now_ns
                 if now_ns - self._closed_since_ns >= self.p.pickup_hold_s * 1e9:
                     lp, rp = _pose(arm.left.pose), _pose(arm.right.pose)
                     self.grasp = build_grasp_transform(lp.to_se3(), rp.to_se3())
@@ -385,7 +391,12 @@ class HandoverPlanner:
             opened = (
                 arm is not None and not arm.left.gripper_closed and not arm.right.gripper_closed
             )
-            if opened and now_ns - self.state_since_ns >= self.p.release_s * 1e9:
+            if not opened:
+                self._opened_since_ns = None
+            elif self._opened_since_ns is None:
+                self._opened_since_ns = now_ns
+            if opened and self._opened_since_ns is not None and \
+                    now_ns - self._opened_since_ns >= self.p.release_s * 1e9:
                 self._go(now_ns, "done", "box released", ev)
 
         target = self._arm_target(now_ns, arm, ev)
@@ -489,7 +500,7 @@ class HandoverPlanner:
             goal = self.carry_leader[self.leader]
         # Rate-limit the leader from its own last command, then derive the follower: a leader
         # switch continues from poses that were already consistent, so nothing jumps.
-        self.cmd = self._both(self._rate_limit(now_ns, self.cmd[self.leader], goal))
+        self.cmd = self._limited_step(now_ns, goal)
         if st != "track":
             self._stage = "waypoint"  # coming back after a loss: approach from the front again
         if final is not None:
@@ -540,6 +551,13 @@ class HandoverPlanner:
             delivery_error_m=self.delivery_error_m if np.isfinite(self.delivery_error_m) else 1e9,
             reason=self.reason,
         )
+
+
+def _interpolate(a: GripperPose, b: GripperPose, frac: float) -> GripperPose:
+    if frac >= 1.0:
+        return b
+    pos = a.position_in_robot_m + frac * (b.position_in_robot_m - a.position_in_robot_m)
+    return GripperPose(pos, slerp_wxyz(a.orientation_in_robot_wxyz, b.orientation_in_robot_wxyz, frac))
 
 
 def _pose(p: PoseTarget) -> GripperPose:

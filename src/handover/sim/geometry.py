@@ -93,6 +93,8 @@ def segment_capsule_hits(
         s = np.where(
             t < 0.0, np.clip(-c / a, 0.0, 1.0), np.where(t > 1.0, np.clip((b - c) / a, 0.0, 1.0), s)
         )
+        # a capsule of zero length is a sphere: the closest ray point to its centre
+        s = np.where(e > 1e-12, s, np.clip(-c / a, 0.0, 1.0))
     t = np.clip(t, 0.0, 1.0)
     # |r + s d1 − t d2|² expanded in the dot products above
     dist2 = rr + s * s * a + t * t * e + 2.0 * s * c - 2.0 * t * f - 2.0 * s * t * b

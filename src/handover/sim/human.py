@@ -222,6 +222,7 @@ class ReceiverModel:
         self._w_freq = 2 * np.pi * np.array(draw.wander_freq_hz)
         self._w_phase = np.array(draw.wander_phase)
         self.handover_start_s: float | None = None
+        self._posture_cache: tuple[float, tuple[F, F, F, F, F, F]] | None = None
         # hands centre in place (world) before sway and the mid-way move
         shoulder_z = self.s + 0.818 * H
         self.hands_centre0 = np.array(
@@ -265,8 +266,8 @@ class ReceiverModel:
         c, s = np.cos(self.d.hands_yaw_rad), np.sin(self.d.hands_yaw_rad)
         return np.array([-s, c, 0.0])
 
-    def true_hands(self, t_s: float) -> tuple[F, F]:
-        """Left and right HAND joints (world) at ``t_s``, with tremor."""
+    def _requested_hands(self, t_s: float) -> tuple[F, F]:
+        """Where the receiver tries to put the HAND joints (world) at ``t_s``, with tremor."""
         c = self.hands_centre(t_s)
         dvec = self._hand_dir()
         half = 0.5 * self.d.hands_spacing_m
@@ -279,37 +280,59 @@ class ReceiverModel:
         tr = d.tremor_amp_m * np.sin(2 * np.pi * d.tremor_freq_hz * t_s + np.array(d.tremor_phase))
         return left + tr, right - tr
 
-    # -- the body -------------------------------------------------------------------------------
-    def joints(self, t_s: float) -> tuple[F, F]:
-        """(32, 3) positions and (32, 4) wxyz orientations in the world frame."""
-        H = self.H
-        P = np.zeros((NUM_JOINTS, 3))
-        sway = self._sway(t_s)
-        base = self.feet + sway
-        hand_l, hand_r = self.true_hands(t_s)
-        f, lft, up = self.fwd, self.left, self.up
+    def true_hands(self, t_s: float) -> tuple[F, F]:
+        """Left and right HAND joints (world) at ``t_s``: where the receiver puts them, within
+        reach (the trunk leans up to 0.6 rad; beyond that the arms stretch as far as they go)."""
+        p = self._posture(t_s)
+        return p[4], p[5]
 
+    def _posture(self, t_s: float) -> tuple[F, F, F, F, F, F]:
+        """(feet base with sway, pelvis, trunk up, trunk forward, left hand, right hand)."""
+        if self._posture_cache is not None and self._posture_cache[0] == t_s:
+            return self._posture_cache[1]
+        H = self.H
+        f, lft, up = self.fwd, self.left, self.up
+        base = self.feet + self._sway(t_s)
         pelvis = base + up * (0.530 * H)
-        # Lean the trunk forward about the pelvis if the hands are beyond arm's reach: the
-        # shoulder moves on a circle of radius h_ps, so solve for the angle in closed form-ish
-        # (a few fixed-point steps on the farther hand).
-        reach = (self.l_upper + self.l_fore + 0.6 * self.l_hand) * 0.97
+        hand_l, hand_r = self._requested_hands(t_s)
+        # Lean the trunk forward about the pelvis while a wrist is beyond the arm's length: the
+        # shoulders move on a circle of radius h_ps (a few fixed-point steps on the farther one).
+        arm = (self.l_upper + self.l_fore) * 0.999
+        to_wrist = -f * (0.4 * self.l_hand)
         h_ps = (0.818 - 0.530) * H
-        lean = 0.0
         sh_off = lft * (0.129 * H)
-        for _ in range(6):
-            c, sn = np.cos(lean), np.sin(lean)
-            sh_c = pelvis + h_ps * (c * up + sn * f)
-            dl = hand_l - sh_c + sh_off
-            dr = hand_r - sh_c - sh_off
-            need = np.sqrt(max(float(dl @ dl), float(dr @ dr))) - reach
-            if need <= 0:
+        lean = 0.0
+        for _ in range(8):
+            sh_c = pelvis + h_ps * (np.cos(lean) * up + np.sin(lean) * f)
+            dl = hand_l + to_wrist - (sh_c + sh_off)
+            dr = hand_r + to_wrist - (sh_c - sh_off)
+            need = np.sqrt(max(float(dl @ dl), float(dr @ dr))) - arm
+            if need <= 0 or lean >= 0.6:
                 break
             lean = min(lean + need / h_ps, 0.6)
         c, sn = np.cos(lean), np.sin(lean)
         up_t = c * up + sn * f  # trunk's up after leaning forward
         f_t = c * f - sn * up
+        sh_c = pelvis + h_ps * up_t
+        hands = []
+        for hand, shoulder in ((hand_l, sh_c + sh_off), (hand_r, sh_c - sh_off)):
+            d = hand + to_wrist - shoulder
+            n = float(np.linalg.norm(d))
+            if n > arm:  # out of reach even leaning: the arm is straight, the hand short of it
+                hand = hand - d * (1.0 - arm / n)
+            hands.append(hand)
+        out = (base, pelvis, up_t, f_t, hands[0], hands[1])
+        self._posture_cache = (t_s, out)
+        return out
 
+    # -- the body -------------------------------------------------------------------------------
+    def joints(self, t_s: float) -> tuple[F, F]:
+        """(32, 3) positions and (32, 4) wxyz orientations in the world frame."""
+        H = self.H
+        P = np.zeros((NUM_JOINTS, 3))
+        f, lft, up = self.fwd, self.left, self.up
+
+        base, pelvis, up_t, f_t, hand_l, hand_r = self._posture(t_s)
         # trunk and head joints (leaned), legs (not leaned): precomputed coefficient tables
         P[_TRUNK_IDX] = (
             pelvis

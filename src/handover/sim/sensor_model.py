@@ -115,7 +115,8 @@ for _side, _fore in (("LEFT", 4), ("RIGHT", 5)):
 def camera_rotation_in_base(pitch_deg: float, yaw_deg: float) -> F:
     """base_R_camera for a K4A camera (x right, y down, z forward) aimed by pitch/yaw."""
     M = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # columns: cam x,y,z
-    aim = Rotation.from_euler("zy", [yaw_deg, -pitch_deg], degrees=True).as_matrix()
+    # intrinsic: yaw about the robot's z, then pitch about the yawed lateral axis
+    aim = Rotation.from_euler("ZY", [yaw_deg, -pitch_deg], degrees=True).as_matrix()
     return aim @ M  # type: ignore[no-any-return]
 
 

@@ -76,7 +76,7 @@ def box_pose_from_grippers(
     n = float(np.linalg.norm(lat))
     lat = lat / n if n > 1e-9 else np.array([0.0, 1.0, 0.0])
     up = np.array([0.0, 0.0, 1.0])
-    depth = np.cross(lat, up)
+    depth = np.cross(up, lat)  # right-handed: [lateral, depth, up]
     centre = 0.5 * (left_m + right_m) - up * (size_m[2] / 2.0)
     return centre, np.column_stack([lat, depth, up])
 
