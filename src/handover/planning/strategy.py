@@ -395,8 +395,11 @@ class HandoverPlanner:
                 self._opened_since_ns = None
             elif self._opened_since_ns is None:
                 self._opened_since_ns = now_ns
-            if opened and self._opened_since_ns is not None and \
-                    now_ns - self._opened_since_ns >= self.p.release_s * 1e9:
+            if (
+                opened
+                and self._opened_since_ns is not None
+                and now_ns - self._opened_since_ns >= self.p.release_s * 1e9
+            ):
                 self._go(now_ns, "done", "box released", ev)
 
         target = self._arm_target(now_ns, arm, ev)
@@ -557,7 +560,9 @@ def _interpolate(a: GripperPose, b: GripperPose, frac: float) -> GripperPose:
     if frac >= 1.0:
         return b
     pos = a.position_in_robot_m + frac * (b.position_in_robot_m - a.position_in_robot_m)
-    return GripperPose(pos, slerp_wxyz(a.orientation_in_robot_wxyz, b.orientation_in_robot_wxyz, frac))
+    return GripperPose(
+        pos, slerp_wxyz(a.orientation_in_robot_wxyz, b.orientation_in_robot_wxyz, frac)
+    )
 
 
 def _pose(p: PoseTarget) -> GripperPose:

@@ -315,12 +315,11 @@ class ReceiverModel:
         f_t = c * f - sn * up
         sh_c = pelvis + h_ps * up_t
         hands = []
-        for hand, shoulder in ((hand_l, sh_c + sh_off), (hand_r, sh_c - sh_off)):
-            d = hand + to_wrist - shoulder
+        for wanted, shoulder in ((hand_l, sh_c + sh_off), (hand_r, sh_c - sh_off)):
+            d = wanted + to_wrist - shoulder
             n = float(np.linalg.norm(d))
-            if n > arm:  # out of reach even leaning: the arm is straight, the hand short of it
-                hand = hand - d * (1.0 - arm / n)
-            hands.append(hand)
+            # out of reach even leaning: the arm is straight, the hand as far as it goes
+            hands.append(wanted - d * (1.0 - arm / n) if n > arm else wanted)
         out = (base, pelvis, up_t, f_t, hands[0], hands[1])
         self._posture_cache = (t_s, out)
         return out
