@@ -94,6 +94,8 @@ class PlannerParams(BaseModel):
     #: and the sensors' sight lines without being swept back down through them); ``carry``
     #: goes all the way back to the carry pose.
     return_to: Literal["retreat", "carry"] = "retreat"
+    #: How far the retreat also moves the box away from the hands vertically.
+    retreat_vertical_m: float = Field(default=0.10, ge=0.0)
     #: Where the grippers can go with the box (robot frame): locations are clamped into it and
     #: a location outside it is reported. From Baxter's reach with the carry grasp.
     reach_min_m: tuple[float, float, float] = (0.45, -0.6, 0.1)
@@ -271,12 +273,17 @@ class HandoverPlanner:
         return GripperPose(pos, matrix_to_wxyz(rot))
 
     def _retreat_pose(self) -> GripperPose:
-        """Back off from the last location to where the approach to it began (its waypoint)."""
+        """Back off from the last location: to its approach waypoint (towards the robot) and
+        away from the hands vertically (down when the box goes under them, up when over them),
+        which clears the space around the hands and the sensors' sight lines to them."""
         assert self.location is not None
         final = self._desired_leader_pose()
         toward_robot = np.array([-self.location.d_xy[1], self.location.d_xy[0], 0.0])  # k × d_xy
+        away = -1.0 if self.location.mode == "down" else 1.0
         pos = np.clip(
-            final.position_in_robot_m + toward_robot * self.p.clearance_m,
+            final.position_in_robot_m
+            + toward_robot * self.p.clearance_m
+            + np.array([0.0, 0.0, away * self.p.retreat_vertical_m]),
             self.p.reach_min_m,
             self.p.reach_max_m,
         )
