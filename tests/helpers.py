@@ -10,8 +10,12 @@ import numpy as np
 
 from handover.k4abt import NUM_JOINTS
 from handover.msgs import Body, BodyFrame
+from handover.transport.bus import Bus
 
-__all__ = ["make_frame", "wait_until"]
+__all__ = ["BusFactory", "make_frame", "sync_link", "wait_until"]
+
+#: The ``bus_factory`` fixture: a name → a Bus on the test router, closed after the test.
+BusFactory = Callable[[str], Bus]
 
 
 def wait_until(pred: Callable[[], bool], timeout_s: float = 10.0, what: str = "condition") -> None:

@@ -18,12 +18,23 @@ import pytest
 import handover.planning
 
 PURE = [
-    *(f"handover.perception.{m}" for m in
-      ("confidence", "fusion", "kalman", "palm", "receiver", "calibration")),
-    *sorted({"handover.planning", *(f"handover.planning.{m.name}"
-                                    for m in pkgutil.iter_modules(handover.planning.__path__))}),
-    *(f"handover.robot.{m}" for m in
-      ("controller", "quaternion", "leader_follower", "safety", "loop", "targets", "ik")),
+    *(
+        f"handover.perception.{m}"
+        for m in ("confidence", "fusion", "kalman", "palm", "receiver", "calibration")
+    ),
+    *sorted(
+        {
+            "handover.planning",
+            *(
+                f"handover.planning.{m.name}"
+                for m in pkgutil.iter_modules(handover.planning.__path__)
+            ),
+        }
+    ),
+    *(
+        f"handover.robot.{m}"
+        for m in ("controller", "quaternion", "leader_follower", "safety", "loop", "targets", "ik")
+    ),
     *(f"handover.sim.{m}" for m in ("geometry", "sensor_model", "human", "world", "lockstep")),
 ]
 IO_ATTRS = {"open", "read_text", "write_text", "read_bytes", "write_bytes"}
@@ -40,14 +51,21 @@ def zenoh_imports(src: str) -> list[str]:
     for node in ast.walk(ast.parse(src)):
         if isinstance(node, ast.Import):
             found += [a.name for a in node.names if a.name.split(".")[0] == "zenoh"]
-        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module and \
-                node.module.split(".")[0] == "zenoh":
+        elif (
+            isinstance(node, ast.ImportFrom)
+            and node.level == 0
+            and node.module
+            and node.module.split(".")[0] == "zenoh"
+        ):
             found.append(node.module)
         elif isinstance(node, ast.Call) and node.args and isinstance(node.args[0], ast.Constant):
             arg, f = node.args[0].value, node.func
             name = f.id if isinstance(f, ast.Name) else getattr(f, "attr", "")
-            if name in ("import_module", "__import__") and isinstance(arg, str) and \
-                    arg.split(".")[0] == "zenoh":
+            if (
+                name in ("import_module", "__import__")
+                and isinstance(arg, str)
+                and arg.split(".")[0] == "zenoh"
+            ):
                 found.append(arg)
     return found
 
@@ -67,17 +85,22 @@ def io_calls(src: str) -> list[str]:
 
 # -- the scanner finds what it looks for ----------------------------------------------------------
 
+
 def test_scanner_detects_zenoh_imports() -> None:
-    src = "import zenoh\nimport os, zenoh.ext as z\nfrom zenoh import Session\n" \
-          "from zenoh.ext import x\nimport importlib\nimportlib.import_module('zenoh')\n" \
-          "__import__('zenoh')\n"
+    src = (
+        "import zenoh\nimport os, zenoh.ext as z\nfrom zenoh import Session\n"
+        "from zenoh.ext import x\nimport importlib\nimportlib.import_module('zenoh')\n"
+        "__import__('zenoh')\n"
+    )
     assert zenoh_imports(src) == ["zenoh", "zenoh.ext", "zenoh", "zenoh.ext", "zenoh", "zenoh"]
     assert zenoh_imports("import zenohish\nfrom handover.transport import bus\n") == []
 
 
 def test_scanner_detects_file_io() -> None:
-    src = "f = open('x')\nPath('a').read_text()\np.write_text('s')\nio.open('y')\n" \
-          "q.read_bytes()\nwith path.open() as fh: pass\n"
+    src = (
+        "f = open('x')\nPath('a').read_text()\np.write_text('s')\nio.open('y')\n"
+        "q.read_bytes()\nwith path.open() as fh: pass\n"
+    )
     assert len(io_calls(src)) == 6
     assert io_calls("x = opener(1)\ny = a.opened\nz = text.read\n") == []
 
@@ -87,6 +110,7 @@ def test_scanner_finds_the_documented_io_exception() -> None:
 
 
 # -- the pure modules -----------------------------------------------------------------------------
+
 
 def test_the_list_covers_the_planning_package() -> None:
     assert {"handover.planning.location", "handover.planning.strategy"} <= set(PURE)
@@ -103,9 +127,13 @@ def test_module_does_no_file_io(module: str) -> None:
 
 
 def test_importing_the_pure_modules_loads_no_zenoh() -> None:
-    code = "import sys\n" + "".join(f"import {m}\n" for m in PURE) + \
-        "bad = sorted(m for m in sys.modules if m == 'zenoh' or m.startswith('zenoh.'))\n" \
+    code = (
+        "import sys\n"
+        + "".join(f"import {m}\n" for m in PURE)
+        + "bad = sorted(m for m in sys.modules if m == 'zenoh' or m.startswith('zenoh.'))\n"
         "print(','.join(bad))\n"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
-                         check=True)
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True
+    )
     assert out.stdout.strip() == "", f"zenoh loaded transitively: {out.stdout.strip()}"

@@ -50,9 +50,9 @@ def random_transform(rng: np.random.Generator, max_translation_m: float = 2.0) -
     return RigidTransform.from_rotation(rot, rng.uniform(-max_translation_m, max_translation_m, 3))
 
 
-unit_quaternions = st.lists(
-    st.floats(-1.0, 1.0, allow_nan=False), min_size=4, max_size=4
-).filter(lambda q: float(np.linalg.norm(q)) > 0.1)
+unit_quaternions = st.lists(st.floats(-1.0, 1.0, allow_nan=False), min_size=4, max_size=4).filter(
+    lambda q: float(np.linalg.norm(q)) > 0.1
+)
 translations = st.lists(st.floats(-5.0, 5.0, allow_nan=False), min_size=3, max_size=3)
 
 
@@ -66,8 +66,9 @@ def transforms(draw: st.DrawFn) -> RigidTransform:
 ROBOT_R_CAMERA_LEVEL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 
-def camera_pose(position_m: tuple[float, float, float], pitch_down_deg: float,
-                yaw_deg: float = 0.0) -> RigidTransform:
+def camera_pose(
+    position_m: tuple[float, float, float], pitch_down_deg: float, yaw_deg: float = 0.0
+) -> RigidTransform:
     """robot_T_camera of a camera at position_m looking forward, tilted down by pitch."""
     tilt = Rotation.from_euler("zy", [yaw_deg, pitch_down_deg], degrees=True)
     return RigidTransform(tilt.as_matrix() @ ROBOT_R_CAMERA_LEVEL, np.array(position_m))
@@ -81,18 +82,27 @@ TOP_T_BOTTOM = ROBOT_T_TOP.inverse().compose(ROBOT_T_BOTTOM)
 def _skeleton_in_body_m() -> FloatArray:
     """A rough standing human, body frame x forward, y left, z up, origin at the pelvis."""
     left = {
-        Joint.CLAVICLE_LEFT: (0.0, 0.05, 0.55), Joint.SHOULDER_LEFT: (0.0, 0.18, 0.55),
-        Joint.ELBOW_LEFT: (0.0, 0.20, 0.28), Joint.WRIST_LEFT: (0.0, 0.20, 0.05),
-        Joint.HAND_LEFT: (0.0, 0.20, -0.03), Joint.HANDTIP_LEFT: (0.0, 0.20, -0.10),
-        Joint.THUMB_LEFT: (0.04, 0.19, -0.04), Joint.HIP_LEFT: (0.0, 0.10, -0.05),
-        Joint.KNEE_LEFT: (0.0, 0.10, -0.50), Joint.ANKLE_LEFT: (0.0, 0.10, -0.90),
-        Joint.FOOT_LEFT: (0.12, 0.10, -0.95), Joint.EYE_LEFT: (0.08, 0.03, 0.76),
+        Joint.CLAVICLE_LEFT: (0.0, 0.05, 0.55),
+        Joint.SHOULDER_LEFT: (0.0, 0.18, 0.55),
+        Joint.ELBOW_LEFT: (0.0, 0.20, 0.28),
+        Joint.WRIST_LEFT: (0.0, 0.20, 0.05),
+        Joint.HAND_LEFT: (0.0, 0.20, -0.03),
+        Joint.HANDTIP_LEFT: (0.0, 0.20, -0.10),
+        Joint.THUMB_LEFT: (0.04, 0.19, -0.04),
+        Joint.HIP_LEFT: (0.0, 0.10, -0.05),
+        Joint.KNEE_LEFT: (0.0, 0.10, -0.50),
+        Joint.ANKLE_LEFT: (0.0, 0.10, -0.90),
+        Joint.FOOT_LEFT: (0.12, 0.10, -0.95),
+        Joint.EYE_LEFT: (0.08, 0.03, 0.76),
         Joint.EAR_LEFT: (0.0, 0.07, 0.74),
     }
     centre = {
-        Joint.PELVIS: (0.0, 0.0, 0.0), Joint.SPINE_NAVEL: (0.0, 0.0, 0.2),
-        Joint.SPINE_CHEST: (0.0, 0.0, 0.4), Joint.NECK: (0.0, 0.0, 0.6),
-        Joint.HEAD: (0.0, 0.0, 0.75), Joint.NOSE: (0.1, 0.0, 0.72),
+        Joint.PELVIS: (0.0, 0.0, 0.0),
+        Joint.SPINE_NAVEL: (0.0, 0.0, 0.2),
+        Joint.SPINE_CHEST: (0.0, 0.0, 0.4),
+        Joint.NECK: (0.0, 0.0, 0.6),
+        Joint.HEAD: (0.0, 0.0, 0.75),
+        Joint.NOSE: (0.1, 0.0, 0.72),
     }
     out = np.full((NUM_JOINTS, 3), np.nan)
     for j, p in centre.items():
@@ -125,14 +135,19 @@ class Motion:
         amp[0] = [[0.25] * 3, [0.3] * 3, [0.04] * 3]  # root: walk around, bob a little
         for j in ARM_JOINTS:
             amp[1 + j] = 0.15  # arms move a lot: what makes the time offset observable
-        return Motion(rng.uniform(0.15, 1.2, shape), rng.uniform(0, 2 * np.pi, shape),
-                      amp * rng.uniform(0.5, 1.0, shape), float(rng.uniform(0.1, 0.3)),
-                      float(rng.uniform(0, 2 * np.pi)))
+        return Motion(
+            rng.uniform(0.15, 1.2, shape),
+            rng.uniform(0, 2 * np.pi, shape),
+            amp * rng.uniform(0.5, 1.0, shape),
+            float(rng.uniform(0.1, 0.3)),
+            float(rng.uniform(0, 2 * np.pi)),
+        )
 
     def joints_in_robot_m(self, t_s: FloatArray) -> FloatArray:
         """(T, 32, 3) joint positions at times t_s (seconds, true time)."""
-        waves = self.amp_m * np.sin(2 * np.pi * self.freq_hz * t_s[:, None, None, None]
-                                    + self.phase)
+        waves = self.amp_m * np.sin(
+            2 * np.pi * self.freq_hz * t_s[:, None, None, None] + self.phase
+        )
         offsets = waves.sum(axis=-1)  # (T, 33, 3)
         root = np.array([2.2, 0.0, 1.0]) + offsets[:, 0]
         yaw = np.radians(35.0) * np.sin(2 * np.pi * self.yaw_freq_hz * t_s + self.yaw_phase)
@@ -152,8 +167,13 @@ class SensorModel:
     p_drop: float = 0.0  # whole frame lost
 
 
-def observe(motion: Motion, sensor: SensorModel, capture_true_s: FloatArray,
-            stamp_ns: NDArray[np.int64], rng: np.random.Generator) -> BodyTrack:
+def observe(
+    motion: Motion,
+    sensor: SensorModel,
+    capture_true_s: FloatArray,
+    stamp_ns: NDArray[np.int64],
+    rng: np.random.Generator,
+) -> BodyTrack:
     """What a sensor reports for captures at true times capture_true_s, stamped stamp_ns."""
     keep = rng.random(len(capture_true_s)) >= sensor.p_drop
     truth = motion.joints_in_robot_m(capture_true_s[keep])
@@ -163,8 +183,9 @@ def observe(motion: Motion, sensor: SensorModel, capture_true_s: FloatArray,
     u = rng.random(pos.shape[:2])
     low = u < sensor.p_low
     none = (u >= sensor.p_low) & (u < sensor.p_low + sensor.p_none)
-    glitch = (u >= sensor.p_low + sensor.p_none) & (u < sensor.p_low + sensor.p_none
-                                                     + sensor.p_glitch)
+    glitch = (u >= sensor.p_low + sensor.p_none) & (
+        u < sensor.p_low + sensor.p_none + sensor.p_glitch
+    )
     pos[low] += rng.normal(scale=0.05, size=(int(low.sum()), 3))
     conf[low] = Confidence.LOW
     pos[none] = np.nan
@@ -175,14 +196,25 @@ def observe(motion: Motion, sensor: SensorModel, capture_true_s: FloatArray,
     return BodyTrack(stamp_ns[keep], pos, conf)
 
 
-def frame_times_s(n: int, start_s: float, rng: np.random.Generator,
-                  period_s: float = 1 / 30, jitter_s: float = 0.0005) -> FloatArray:
+def frame_times_s(
+    n: int,
+    start_s: float,
+    rng: np.random.Generator,
+    period_s: float = 1 / 30,
+    jitter_s: float = 0.0005,
+) -> FloatArray:
     return start_s + period_s * np.arange(n) + rng.uniform(-jitter_s, jitter_s, n)
 
 
-def two_sensor_session(seed: int, *, seconds: float = 20.0, offset_ns: int = 0,
-                       phase_s: float = 0.0, p_drop_b: float = 0.03,
-                       noise_m: float = 0.010) -> tuple[BodyTrack, BodyTrack]:
+def two_sensor_session(
+    seed: int,
+    *,
+    seconds: float = 20.0,
+    offset_ns: int = 0,
+    phase_s: float = 0.0,
+    p_drop_b: float = 0.03,
+    noise_m: float = 0.010,
+) -> tuple[BodyTrack, BodyTrack]:
     """Top (A) and bottom (B) tracks of one random motion; B's clock is offset_ns behind A's.
 
     B captures at true time s and stamps it s - offset: adding offset_ns to B's stamps puts
@@ -193,10 +225,16 @@ def two_sensor_session(seed: int, *, seconds: float = 20.0, offset_ns: int = 0,
     n = int(seconds * 30)
     ta_s = frame_times_s(n, 1.0, rng)
     tb_s = frame_times_s(n, 1.0 + phase_s, rng)
-    top = observe(motion, SensorModel(ROBOT_T_TOP, noise_m), ta_s,
-                  np.round(ta_s * 1e9).astype(np.int64), rng)
-    bottom = observe(motion, SensorModel(ROBOT_T_BOTTOM, noise_m, p_drop=p_drop_b), tb_s,
-                     np.round(tb_s * 1e9).astype(np.int64) - offset_ns, rng)
+    top = observe(
+        motion, SensorModel(ROBOT_T_TOP, noise_m), ta_s, np.round(ta_s * 1e9).astype(np.int64), rng
+    )
+    bottom = observe(
+        motion,
+        SensorModel(ROBOT_T_BOTTOM, noise_m, p_drop=p_drop_b),
+        tb_s,
+        np.round(tb_s * 1e9).astype(np.int64) - offset_ns,
+        rng,
+    )
     return top, bottom
 
 
@@ -209,12 +247,11 @@ def two_sensor_session(seed: int, *, seconds: float = 20.0, offset_ns: int = 0,
 def test_rigid_transform_algebra(t1: RigidTransform, t2: RigidTransform) -> None:
     points = np.array([[0.1, -0.2, 0.3], [1.0, 2.0, -3.0], [0.0, 0.0, 0.0]])
     np.testing.assert_allclose(t1.inverse().apply(t1.apply(points)), points, atol=1e-9)
-    np.testing.assert_allclose(t1.compose(t2).apply(points), t1.apply(t2.apply(points)),
-                               atol=1e-9)
-    np.testing.assert_allclose((t1 @ t2).as_matrix(), t1.as_matrix() @ t2.as_matrix(),
-                               atol=1e-12)
-    np.testing.assert_allclose(RigidTransform.from_matrix(t1.as_matrix()).as_matrix(),
-                               t1.as_matrix(), atol=0)
+    np.testing.assert_allclose(t1.compose(t2).apply(points), t1.apply(t2.apply(points)), atol=1e-9)
+    np.testing.assert_allclose((t1 @ t2).as_matrix(), t1.as_matrix() @ t2.as_matrix(), atol=1e-12)
+    np.testing.assert_allclose(
+        RigidTransform.from_matrix(t1.as_matrix()).as_matrix(), t1.as_matrix(), atol=0
+    )
     q = t1.as_wxyz()
     assert q[0] >= 0.0 and abs(float(np.linalg.norm(q)) - 1.0) < 1e-12
     back = RigidTransform.from_wxyz(q, t1.translation_m)
@@ -360,7 +397,9 @@ def test_joint_pairs_interpolate_b_onto_a_and_skip_gaps_and_low_confidence() -> 
     wrong = build_joint_pairs(a, b, time_offset_ns=0)
     np.testing.assert_allclose(
         np.linalg.norm(wrong.points_in_b_m - wrong.points_in_a_m, axis=1),
-        0.005 * float(np.linalg.norm(velocity)), rtol=1e-6)
+        0.005 * float(np.linalg.norm(velocity)),
+        rtol=1e-6,
+    )
     # Allowing LOW brings the hand back.
     low = build_joint_pairs(a, b, time_offset_ns=5 * MS, min_confidence=Confidence.LOW)
     assert len(low) == len(pairs) + 1
@@ -387,13 +426,14 @@ def test_sensor_to_sensor_recovers_transform_and_reports_noise_rmse() -> None:
 def test_sensor_to_sensor_estimates_a_clock_offset(true_offset_ns: int) -> None:
     sigma = 0.010
     # B's frames are 11 ms out of phase with A's, so pairs need real interpolation.
-    top, bottom = two_sensor_session(seed=2, offset_ns=true_offset_ns, phase_s=0.011,
-                                     noise_m=sigma)
+    top, bottom = two_sensor_session(seed=2, offset_ns=true_offset_ns, phase_s=0.011, noise_m=sigma)
     fit = solve_sensor_to_sensor(top, bottom, max_time_offset_ns=150 * MS)
     dt, dr = errors(TOP_T_BOTTOM, fit.transform)
     offset_err_ms = (fit.time_offset_ns - true_offset_ns) / MS
-    print(f"\nsensor-to-sensor, {true_offset_ns / MS} ms offset: error {offset_err_ms:+.2f} ms, "
-          f"{dt * 1000:.2f} mm, {dr:.3f} deg")
+    print(
+        f"\nsensor-to-sensor, {true_offset_ns / MS} ms offset: error {offset_err_ms:+.2f} ms, "
+        f"{dt * 1000:.2f} mm, {dr:.3f} deg"
+    )
     print(format_fit_report(fit, "top_T_bottom"))
     assert abs(offset_err_ms) < 3.0
     assert dt < 0.003 and dr < 0.15, (dt, dr)
@@ -493,8 +533,10 @@ HEADER = "sensor_x,sensor_y,sensor_z,robot_x,robot_y,robot_z\n"
 
 def test_hand_eye_csv_round_trip_from_text() -> None:
     in_sensor, in_robot = hand_eye_points(seed=8)
-    rows = "".join(",".join(repr(float(v)) for v in (*s, *r)) + "\n"
-                   for s, r in zip(in_sensor, in_robot, strict=True))
+    rows = "".join(
+        ",".join(repr(float(v)) for v in (*s, *r)) + "\n"
+        for s, r in zip(in_sensor, in_robot, strict=True)
+    )
     samples = read_hand_eye_csv("# recorded by hand\n" + HEADER + rows + "\n")
     np.testing.assert_array_equal(samples.points_in_sensor_m, in_sensor)
     np.testing.assert_array_equal(samples.points_in_robot_m, in_robot)
@@ -531,8 +573,13 @@ def test_build_calibration_composes_eq_2_and_validates() -> None:
     top, bottom = two_sensor_session(seed=10, seconds=5.0, offset_ns=7 * MS)
     top_T_bottom = solve_sensor_to_sensor(top, bottom, time_offset_ns=7 * MS)
 
-    calib = build_calibration("top", robot_T_top, {"bottom": (top_T_bottom, 7 * MS)},
-                              calibration_id="lab-2024-01", created_ns=123)
+    calib = build_calibration(
+        "top",
+        robot_T_top,
+        {"bottom": (top_T_bottom, 7 * MS)},
+        calibration_id="lab-2024-01",
+        created_ns=123,
+    )
     again = Calibration.model_validate(calib.model_dump())  # a valid message ...
     wire = codec.encode(calib)
     assert codec.encode(codec.decode(Calibration, wire)) == wire == codec.encode(again)
@@ -546,8 +593,9 @@ def test_build_calibration_composes_eq_2_and_validates() -> None:
     assert ref.rmse_m == pytest.approx(robot_T_top.rmse_m)
 
     # A point seen by the bottom sensor reaches the same robot point via both paths of eq. 2.
-    robot_T_bottom = RigidTransform.from_wxyz(other.orientation_in_robot_wxyz,
-                                              other.position_in_robot_m)
+    robot_T_bottom = RigidTransform.from_wxyz(
+        other.orientation_in_robot_wxyz, other.position_in_robot_m
+    )
     p_in_bottom = np.array([[0.3, -0.2, 2.1], [-0.5, 0.4, 1.2]])
     via_top = robot_T_top.transform.apply(top_T_bottom.transform.apply(p_in_bottom))
     np.testing.assert_allclose(robot_T_bottom.apply(p_in_bottom), via_top, atol=1e-9)
@@ -570,8 +618,7 @@ def test_build_calibration_methods_and_errors() -> None:
 
 def test_format_fit_report_prints_paper_style_rmse() -> None:
     rmse = np.array([0.0105, 0.0095, 0.0152])
-    fit = CalibrationFit(TOP_T_BOTTOM, rmse, 0.0241, 0, 0, np.zeros((0, 3)),
-                         time_offset_ns=40 * MS)
+    fit = CalibrationFit(TOP_T_BOTTOM, rmse, 0.0241, 0, 0, np.zeros((0, 3)), time_offset_ns=40 * MS)
     report = format_fit_report(fit, "top_T_bottom")
     assert "RMSE (x, y, z) = (0.0105, 0.0095, 0.0152) m, Euclidean 0.0241 m" in report
     assert "time offset +40.0 ms" in report and report.startswith("top_T_bottom (horn)")

@@ -28,11 +28,14 @@ def linear(t: float) -> np.ndarray:
 
 
 def feed(state: HandConfidenceState, times, positions, params: ConfidenceParams):
-    return [update_hand_confidence(state, float(t), None if p is None else np.asarray(p, float),
-                                   params) for t, p in zip(times, positions, strict=True)]
+    return [
+        update_hand_confidence(state, float(t), None if p is None else np.asarray(p, float), params)
+        for t, p in zip(times, positions, strict=True)
+    ]
 
 
 # -- third_derivative -----------------------------------------------------------------------------
+
 
 def test_third_derivative_of_a_cubic_with_irregular_timestamps_is_six_d() -> None:
     # p(t) = a + b t + c t² + d t³ per axis; p''' = 6 d whatever the sample spacing.
@@ -73,6 +76,7 @@ def test_third_derivative_exact_on_random_cubics(coef, gaps, t0) -> None:
 
 # -- compute_weight -------------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize(
     ("jerk", "occluded", "expected"),
     [
@@ -107,6 +111,7 @@ def test_params_reject_non_positive_alpha_and_unknown_fields() -> None:
 
 
 # -- update_hand_confidence -----------------------------------------------------------------------
+
 
 def test_none_position_is_occluded_with_zero_weight_and_resets_history() -> None:
     p = ConfidenceParams()
@@ -226,6 +231,7 @@ def test_smoothing_blends_with_previous_stored_sample() -> None:
 
 
 # -- collect_jerks / suggest_alpha ----------------------------------------------------------------
+
 
 def test_collect_jerks_counts_windows_and_resets_on_nan() -> None:
     t = np.arange(12) * H

@@ -24,23 +24,36 @@ STEP = 1.0 / 64.0  # m per frame: 0.5 m/s along x
 IDENT = (np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
 
 
-def calibration(ids: tuple[str, ...], poses: dict[str, tuple] | None = None,
-                offsets: dict[str, int] | None = None) -> Calibration:
+def calibration(
+    ids: tuple[str, ...],
+    poses: dict[str, tuple] | None = None,
+    offsets: dict[str, int] | None = None,
+) -> Calibration:
     poses = poses or {}
     offsets = offsets or {}
     return Calibration(
-        calibration_id="test", created_ns=0, reference_sensor=ids[0],
-        sensors=tuple(SensorCalibration(sensor_id=s, position_in_robot_m=poses.get(s, IDENT)[0],
-                                        orientation_in_robot_wxyz=poses.get(s, IDENT)[1],
-                                        time_offset_ns=offsets.get(s, 0))
-                      for s in ids))
+        calibration_id="test",
+        created_ns=0,
+        reference_sensor=ids[0],
+        sensors=tuple(
+            SensorCalibration(
+                sensor_id=s,
+                position_in_robot_m=poses.get(s, IDENT)[0],
+                orientation_in_robot_wxyz=poses.get(s, IDENT)[1],
+                time_offset_ns=offsets.get(s, 0),
+            )
+            for s in ids
+        ),
+    )
 
 
 def hand_joints(P: np.ndarray, side: str, hand: np.ndarray, palm: str) -> None:
     """Hand joints around ``hand`` with the palm.compute_palm_normal convention: fingers along
     −x (towards the robot); left hand: thumb +y for palms down, −y for up; right: mirrored."""
-    j = {"left": (Joint.HAND_LEFT, Joint.WRIST_LEFT, Joint.THUMB_LEFT, Joint.HANDTIP_LEFT),
-         "right": (Joint.HAND_RIGHT, Joint.WRIST_RIGHT, Joint.THUMB_RIGHT, Joint.HANDTIP_RIGHT)}
+    j = {
+        "left": (Joint.HAND_LEFT, Joint.WRIST_LEFT, Joint.THUMB_LEFT, Joint.HANDTIP_LEFT),
+        "right": (Joint.HAND_RIGHT, Joint.WRIST_RIGHT, Joint.THUMB_RIGHT, Joint.HANDTIP_RIGHT),
+    }
     h, w, th, tip = j[side]
     sign = 1.0 if (side == "left") == (palm == "down") else -1.0
     P[h] = hand
@@ -49,8 +62,16 @@ def hand_joints(P: np.ndarray, side: str, hand: np.ndarray, palm: str) -> None:
     P[th] = hand + np.array([0.0, 0.04 * sign, 0.0])
 
 
-def frame(sensor_id: str, seq: int, t_ns: int, left, right=None, palm: str = "down",
-          level: int = 2, body: bool = True) -> BodyFrame:
+def frame(
+    sensor_id: str,
+    seq: int,
+    t_ns: int,
+    left,
+    right=None,
+    palm: str = "down",
+    level: int = 2,
+    body: bool = True,
+) -> BodyFrame:
     left = np.asarray(left, dtype=np.float64)
     if right is None:
         right = left + np.array([0.0, 0.3, 0.0])
@@ -60,15 +81,29 @@ def frame(sensor_id: str, seq: int, t_ns: int, left, right=None, palm: str = "do
     hand_joints(P, "right", right, palm)
     q = np.zeros((NUM_JOINTS, 4))
     q[:, 0] = 1.0
-    b = Body(body_id=1, position_in_camera_m=P.astype(np.float32),
-             orientation_in_camera_wxyz=q.astype(np.float32),
-             confidence=np.full(NUM_JOINTS, level, dtype=np.uint8)) if body else None
-    return BodyFrame(sensor_id=sensor_id, seq=seq, sensor_time_ns=t_ns, host_time_ns=t_ns,
-                     bodies_in_view=int(body), body=b)
+    b = (
+        Body(
+            body_id=1,
+            position_in_camera_m=P.astype(np.float32),
+            orientation_in_camera_wxyz=q.astype(np.float32),
+            confidence=np.full(NUM_JOINTS, level, dtype=np.uint8),
+        )
+        if body
+        else None
+    )
+    return BodyFrame(
+        sensor_id=sensor_id,
+        seq=seq,
+        sensor_time_ns=t_ns,
+        host_time_ns=t_ns,
+        bodies_in_view=int(body),
+        body=b,
+    )
 
 
-def engine(method: str, ids: tuple[str, ...] = ("top", "bottom"), alpha: float = 2048.0,
-           **kw) -> FusionEngine:
+def engine(
+    method: str, ids: tuple[str, ...] = ("top", "bottom"), alpha: float = 2048.0, **kw
+) -> FusionEngine:
     params = FusionParams(method=method, confidence=ConfidenceParams(alpha_m_s3=alpha), **kw)
     return FusionEngine(ids, calibration(ids), params)
 
@@ -86,12 +121,14 @@ def two_sensor_run(eng: FusionEngine, n: int = 4) -> list[FusedHands | None]:
         t = T0 + k * H_NS
         outs.append(eng.on_frame(frame("top", k, t, track(k)), t + LAT))
         tb = t + H_NS // 2
-        outs.append(eng.on_frame(frame("bottom", k, tb, track(k, 1.125, STEP if k == 3 else 0.0)),
-                                 tb + LAT))
+        outs.append(
+            eng.on_frame(frame("bottom", k, tb, track(k, 1.125, STEP if k == 3 else 0.0)), tb + LAT)
+        )
     return outs
 
 
 # -- methods --------------------------------------------------------------------------------------
+
 
 def test_weighted_is_eq4_hand_computed() -> None:
     eng = engine("weighted")
@@ -100,8 +137,7 @@ def test_weighted_is_eq4_hand_computed() -> None:
     np.testing.assert_allclose(out.left.weights, [1.0, 0.75], atol=1e-9)
     # (1 · 1.046875 + 0.75 · 1.1875) / 1.75 = 1.9375 / 1.75
     np.testing.assert_allclose(out.left.position_in_robot_m, [1.9375 / 1.75, 0.25, 0.5], atol=1e-9)
-    np.testing.assert_allclose(out.right.position_in_robot_m, [1.9375 / 1.75, 0.55, 0.5],
-                               atol=1e-6)
+    np.testing.assert_allclose(out.right.position_in_robot_m, [1.9375 / 1.75, 0.55, 0.5], atol=1e-6)
     assert out.left.valid and out.method == "weighted"
     assert out.left.covariance_m2 is None
 
@@ -111,8 +147,9 @@ def test_weighted_with_one_sensor_occluded_is_the_other_alone() -> None:
     two_sensor_run(eng)
     t = T0 + 4 * H_NS
     eng.on_frame(frame("top", 4, t, track(4)), t + LAT)
-    out = eng.on_frame(frame("bottom", 4, t + H_NS // 2, [0, 0, 0], body=False),
-                       t + H_NS // 2 + LAT)
+    out = eng.on_frame(
+        frame("bottom", 4, t + H_NS // 2, [0, 0, 0], body=False), t + H_NS // 2 + LAT
+    )
     assert out is not None
     np.testing.assert_array_equal(out.left.weights, [1.0, 0.0])
     assert out.left.occluded.tolist() == [False, True]
@@ -140,8 +177,9 @@ def test_average_is_plain_mean_and_keeps_a_silent_sensors_last_value() -> None:
     np.testing.assert_allclose(out.left.position_in_robot_m[0], (1.046875 + 1.1875) / 2, atol=1e-9)
     t = T0 + 4 * H_NS
     eng.on_frame(frame("top", 4, t, track(4)), t + LAT)
-    out = eng.on_frame(frame("bottom", 4, t + H_NS // 2, [0, 0, 0], body=False),
-                       t + H_NS // 2 + LAT)
+    out = eng.on_frame(
+        frame("bottom", 4, t + H_NS // 2, [0, 0, 0], body=False), t + H_NS // 2 + LAT
+    )
     assert out is not None
     # bottom reported nothing: its last position (1.1875) is still averaged in
     np.testing.assert_allclose(out.left.position_in_robot_m[0], (1.0625 + 1.1875) / 2, atol=1e-9)
@@ -163,8 +201,9 @@ def test_single_sensor_holds_last_position_and_turns_invalid_when_it_loses_the_h
     two_sensor_run(eng)
     t = T0 + 4 * H_NS
     eng.on_frame(frame("top", 4, t, track(4)), t + LAT)
-    out = eng.on_frame(frame("bottom", 4, t + H_NS // 2, [0, 0, 0], body=False),
-                       t + H_NS // 2 + LAT)
+    out = eng.on_frame(
+        frame("bottom", 4, t + H_NS // 2, [0, 0, 0], body=False), t + H_NS // 2 + LAT
+    )
     assert out is not None
     np.testing.assert_allclose(out.left.position_in_robot_m, [1.1875, 0.25, 0.5], atol=1e-9)
     assert not out.left.valid
@@ -189,6 +228,7 @@ def test_kalman_method_converges_on_a_static_hand_and_reports_a_covariance() -> 
 
 # -- validity -------------------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize(("alpha", "valid"), [(1024.0, False), (1100.0, True)])
 def test_validity_needs_best_weight_strictly_above_half(alpha: float, valid: bool) -> None:
     # one sensor, spike 1/64 m on the 4th frame: jerk 512 → w = 1 − 512/α (0.5 for α = 1024)
@@ -212,6 +252,7 @@ def test_nothing_valid_before_four_frames() -> None:
 
 
 # -- calibration mapping (eq. 1-2) ----------------------------------------------------------------
+
 
 def test_camera_to_robot_mapping_hand_computed_rotation_and_translation() -> None:
     # 90° about z: camera x → robot y, camera y → robot −x; then + t.
@@ -247,6 +288,7 @@ def test_camera_to_robot_mapping_general_rotation() -> None:
 
 # -- staleness ------------------------------------------------------------------------------------
 
+
 def _bottom_then_top(eng: FusionEngine, gap_ns: int) -> FusedHands:
     for k in range(4):
         t = T0 + k * H_NS
@@ -259,8 +301,10 @@ def _bottom_then_top(eng: FusionEngine, gap_ns: int) -> FusedHands:
     return out
 
 
-@pytest.mark.parametrize(("gap_ns", "stale"), [(93_750_000, False), (100_000_000, False),
-                                               (100_000_001, True), (125_000_000, True)])
+@pytest.mark.parametrize(
+    ("gap_ns", "stale"),
+    [(93_750_000, False), (100_000_000, False), (100_000_001, True), (125_000_000, True)],
+)
 def test_staleness_by_source_time_against_the_newest_frame(gap_ns: int, stale: bool) -> None:
     out = _bottom_then_top(engine("weighted"), gap_ns)
     assert out.left.stale.tolist() == [False, stale]
@@ -310,6 +354,7 @@ def test_a_sensor_lagging_beyond_the_limit_is_stale_on_its_own_frames_too() -> N
 
 
 # -- input hygiene --------------------------------------------------------------------------------
+
 
 def test_duplicate_out_of_order_and_future_frames_are_dropped_and_counted() -> None:
     eng = engine("weighted")
@@ -367,6 +412,7 @@ def test_small_seq_fall_with_newer_stamp_is_out_of_order_not_restart() -> None:
 
 # -- any number of sensors ------------------------------------------------------------------------
 
+
 def test_three_sensors_weighted_hand_computed() -> None:
     ids = ("a", "b", "c")
     eng = engine("weighted", ids=ids)
@@ -374,8 +420,10 @@ def test_three_sensors_weighted_hand_computed() -> None:
     for k in range(4):
         t = T0 + k * H_NS
         eng.on_frame(frame("a", k, t, track(k)), t + LAT)
-        eng.on_frame(frame("b", k, t + H_NS // 4, track(k, 1.125, STEP if k == 3 else 0.0)),
-                     t + H_NS // 4 + LAT)
+        eng.on_frame(
+            frame("b", k, t + H_NS // 4, track(k, 1.125, STEP if k == 3 else 0.0)),
+            t + H_NS // 4 + LAT,
+        )
         tc = t + H_NS // 2
         out = eng.on_frame(frame("c", k, tc, track(k, 1.25, 2 * STEP if k == 3 else 0.0)), tc + LAT)
     assert out is not None
@@ -385,8 +433,9 @@ def test_three_sensors_weighted_hand_computed() -> None:
     assert out.sensor_ids == ids
 
 
-@pytest.mark.parametrize("ids", [("top",), ("top", "bottom"), ("s1", "s2", "s3"),
-                                 ("a", "b", "c", "d", "e")])
+@pytest.mark.parametrize(
+    "ids", [("top",), ("top", "bottom"), ("s1", "s2", "s3"), ("a", "b", "c", "d", "e")]
+)
 @pytest.mark.parametrize("method", ["average", "weighted", "kalman"])
 def test_per_sensor_arrays_have_one_entry_per_sensor(ids: tuple[str, ...], method: str) -> None:
     eng = engine(method, ids=ids)
@@ -402,6 +451,7 @@ def test_per_sensor_arrays_have_one_entry_per_sensor(ids: tuple[str, ...], metho
 
 
 # -- palm mode through the engine -----------------------------------------------------------------
+
 
 @pytest.mark.parametrize("palm", ["up", "down"])
 def test_palm_mode_follows_the_hands_after_dwell(palm: str) -> None:
@@ -419,10 +469,12 @@ def test_palm_mode_follows_the_hands_after_dwell(palm: str) -> None:
 
 # -- construction errors --------------------------------------------------------------------------
 
+
 def test_unknown_method_lists_the_valid_choices() -> None:
     with pytest.raises(ValueError, match="top, bottom, average, weighted, kalman"):
-        FusionEngine(("top", "bottom"), calibration(("top", "bottom")),
-                     FusionParams(method="median"))
+        FusionEngine(
+            ("top", "bottom"), calibration(("top", "bottom")), FusionParams(method="median")
+        )
 
 
 def test_build_fusion_engine_names_a_missing_calibration_entry() -> None:

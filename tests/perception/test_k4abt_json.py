@@ -49,9 +49,11 @@ MS = 1_000_000
 
 def sample_position_mm(frame: int, body: int, joint: int) -> list[float]:
     """Joint positions of the sample fixture, as float32 values printed as doubles (nlohmann)."""
-    p = (-612.123 + 41.7 * joint + 13.0 * frame + 400.0 * body,
-         -350.456 + 23.9 * joint - 3.0 * frame,
-         1987.654 + 11.1 * joint + 2.0 * frame)
+    p = (
+        -612.123 + 41.7 * joint + 13.0 * frame + 400.0 * body,
+        -350.456 + 23.9 * joint - 3.0 * frame,
+        1987.654 + 11.1 * joint + 2.0 * frame,
+    )
     return [float(np.float32(v)) for v in p]
 
 
@@ -72,8 +74,12 @@ def sample_document() -> dict[str, Any]:
     # Capture 2 had no depth image, so the sample skipped it: frame ids 0, 1, 3.
     frames = [
         {"bodies": [body(0, 1)], "frame_id": 0, "num_bodies": 1, "timestamp_usec": 766644},
-        {"bodies": [body(1, 1), body(1, 2)], "frame_id": 1, "num_bodies": 2,
-         "timestamp_usec": 799977},
+        {
+            "bodies": [body(1, 1), body(1, 2)],
+            "frame_id": 1,
+            "num_bodies": 2,
+            "timestamp_usec": 799977,
+        },
         {"bodies": [], "frame_id": 3, "num_bodies": 0, "timestamp_usec": 866644},
     ]
     return {
@@ -97,8 +103,9 @@ def test_parse_the_offline_processor_sample_fixture() -> None:
     assert second is not None
     hand = second.positions_in_camera_m[Joint.HAND_LEFT]
     # Millimetres to metres, nothing else: the camera frame (+x right, +y down) is kept.
-    np.testing.assert_allclose(hand, np.array(sample_position_mm(1, 2, Joint.HAND_LEFT)) / 1000,
-                               rtol=0, atol=1e-15)
+    np.testing.assert_allclose(
+        hand, np.array(sample_position_mm(1, 2, Joint.HAND_LEFT)) / 1000, rtol=0, atol=1e-15
+    )
     assert hand[2] > 1.9  # +z forward: in front of the camera
     q = second.orientations_in_camera_wxyz
     np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-15)
@@ -110,8 +117,9 @@ def test_parse_the_offline_processor_sample_fixture() -> None:
 def test_the_writer_reproduces_the_offline_processor_layout() -> None:
     # Keys sorted (nlohmann::json), indent 4 (std::setw(4)), ": " separators, mm, µs.
     text = SAMPLE.read_text()
-    ours = write_k4abt_json(parse_k4abt_json(text), position_decimals_mm=None,
-                            orientation_decimals=None)
+    ours = write_k4abt_json(
+        parse_k4abt_json(text), position_decimals_mm=None, orientation_decimals=None
+    )
     assert json.loads(ours) == _approx_doc(json.loads(text))
     number = re.compile(r"-?\d+(\.\d+)?(e-?\d+)?")
     assert number.sub("N", ours) == number.sub("N", text)
@@ -159,18 +167,25 @@ def recordings(draw: st.DrawFn) -> K4abtRecording:
     return K4abtRecording(tuple(frames), draw(st.text(max_size=8)), "x.mkv", start)
 
 
-def assert_same_recording(a: K4abtRecording, b: K4abtRecording, *, atol_m: float,
-                          atol_q: float, same_confidence: bool) -> None:
+def assert_same_recording(
+    a: K4abtRecording, b: K4abtRecording, *, atol_m: float, atol_q: float, same_confidence: bool
+) -> None:
     assert (a.sdk_version, a.source_file, a.start_offset_usec) == (
-        b.sdk_version, b.source_file, b.start_offset_usec)
+        b.sdk_version,
+        b.source_file,
+        b.start_offset_usec,
+    )
     assert [(f.time_ns, f.frame_id, [x.body_id for x in f.bodies]) for f in a.frames] == [
-        (f.time_ns, f.frame_id, [x.body_id for x in f.bodies]) for f in b.frames]
+        (f.time_ns, f.frame_id, [x.body_id for x in f.bodies]) for f in b.frames
+    ]
     for fa, fb in zip(a.frames, b.frames, strict=True):
         for ba, bb in zip(fa.bodies, fb.bodies, strict=True):
-            np.testing.assert_allclose(ba.positions_in_camera_m, bb.positions_in_camera_m,
-                                       rtol=0, atol=atol_m)
-            np.testing.assert_allclose(ba.orientations_in_camera_wxyz,
-                                       bb.orientations_in_camera_wxyz, rtol=0, atol=atol_q)
+            np.testing.assert_allclose(
+                ba.positions_in_camera_m, bb.positions_in_camera_m, rtol=0, atol=atol_m
+            )
+            np.testing.assert_allclose(
+                ba.orientations_in_camera_wxyz, bb.orientations_in_camera_wxyz, rtol=0, atol=atol_q
+            )
             if same_confidence:
                 np.testing.assert_array_equal(ba.confidence, bb.confidence)
             else:
@@ -179,18 +194,22 @@ def assert_same_recording(a: K4abtRecording, b: K4abtRecording, *, atol_m: float
 
 @settings(max_examples=40, deadline=None)
 @given(recordings(), st.sampled_from([4, None]), st.booleans())
-def test_write_then_parse_round_trips(rec: K4abtRecording, indent: int | None,
-                                      include_confidence: bool) -> None:
+def test_write_then_parse_round_trips(
+    rec: K4abtRecording, indent: int | None, include_confidence: bool
+) -> None:
     text = write_k4abt_json(rec, indent=indent, include_confidence=include_confidence)
     back = parse_k4abt_json(text)
     # Default rounding: 1e-4 mm (1e-7 m) and 1e-7 per quaternion component.
-    assert_same_recording(rec, back, atol_m=0.6e-7, atol_q=2e-7,
-                          same_confidence=include_confidence)
-    full = parse_k4abt_json(write_k4abt_json(rec, position_decimals_mm=None,
-                                             orientation_decimals=None,
-                                             include_confidence=include_confidence))
-    assert_same_recording(rec, full, atol_m=1e-12, atol_q=1e-15,
-                          same_confidence=include_confidence)
+    assert_same_recording(rec, back, atol_m=0.6e-7, atol_q=2e-7, same_confidence=include_confidence)
+    full = parse_k4abt_json(
+        write_k4abt_json(
+            rec,
+            position_decimals_mm=None,
+            orientation_decimals=None,
+            include_confidence=include_confidence,
+        )
+    )
+    assert_same_recording(rec, full, atol_m=1e-12, atol_q=1e-15, same_confidence=include_confidence)
 
 
 def test_writer_rounds_times_to_microseconds_and_refuses_collisions() -> None:
@@ -219,6 +238,7 @@ def _set(path: tuple[Any, ...], value: Any) -> Any:
         for key in path[:-1]:
             node = node[key]
         node[path[-1]] = value
+
     return edit
 
 
@@ -231,35 +251,61 @@ BODY = ("frames", 1, "bodies", 1)
         ("{", r"not valid JSON at line 1 column 2"),
         ("[]", r"expected a JSON object at the top level"),
         (_broken(_set(("frames",), None)), r"frames: expected a list"),
-        (_broken(_set((*BODY, "joint_positions", 8), [1.0, None, 3.0])),
-         r"frames\[1\]\.bodies\[1\]\.joint_positions\[8\] \(HAND_LEFT\): expected 3 numbers"),
-        (_broken(_set((*BODY, "joint_positions", 15), [1.0, "2", 3.0])),
-         r"joint_positions\[15\] \(HAND_RIGHT\): expected 3 numbers"),
-        (_broken(lambda d: d["frames"][1]["bodies"][1]["joint_positions"].pop()),
-         r"frames\[1\]\.bodies\[1\]\.joint_positions: expected a list of 32 joints, got 31"),
-        (_broken(_set((*BODY, "joint_positions", 3), [1.0, 2.0, 1e400])),
-         r"joint_positions\[3\] \(NECK\): expected finite numbers"),
-        (_broken(_set((*BODY, "joint_positions", 0), [0.0, 0.0, 12000.0])),
-         r"joint_positions\[0\] \(PELVIS\).*beyond ±10000 mm"),
-        (_broken(_set((*BODY, "joint_orientations", 4), [0.0, 0.0, 0.0, 0.0])),
-         r"frames\[1\]\.bodies\[1\]\.joint_orientations\[4\] \(CLAVICLE_LEFT\): norm 0\.0000"),
-        (_broken(_set((*BODY, "joint_orientations", 4), [1.0, 0.0, 0.0])),
-         r"joint_orientations\[4\] \(CLAVICLE_LEFT\): expected 4 numbers"),
-        (_broken(lambda d: d["frames"][1]["bodies"][1].pop("joint_orientations")),
-         r"frames\[1\]\.bodies\[1\]: missing 'joint_orientations'"),
+        (
+            _broken(_set((*BODY, "joint_positions", 8), [1.0, None, 3.0])),
+            r"frames\[1\]\.bodies\[1\]\.joint_positions\[8\] \(HAND_LEFT\): expected 3 numbers",
+        ),
+        (
+            _broken(_set((*BODY, "joint_positions", 15), [1.0, "2", 3.0])),
+            r"joint_positions\[15\] \(HAND_RIGHT\): expected 3 numbers",
+        ),
+        (
+            _broken(lambda d: d["frames"][1]["bodies"][1]["joint_positions"].pop()),
+            r"frames\[1\]\.bodies\[1\]\.joint_positions: expected a list of 32 joints, got 31",
+        ),
+        (
+            _broken(_set((*BODY, "joint_positions", 3), [1.0, 2.0, 1e400])),
+            r"joint_positions\[3\] \(NECK\): expected finite numbers",
+        ),
+        (
+            _broken(_set((*BODY, "joint_positions", 0), [0.0, 0.0, 12000.0])),
+            r"joint_positions\[0\] \(PELVIS\).*beyond ±10000 mm",
+        ),
+        (
+            _broken(_set((*BODY, "joint_orientations", 4), [0.0, 0.0, 0.0, 0.0])),
+            r"frames\[1\]\.bodies\[1\]\.joint_orientations\[4\] \(CLAVICLE_LEFT\): norm 0\.0000",
+        ),
+        (
+            _broken(_set((*BODY, "joint_orientations", 4), [1.0, 0.0, 0.0])),
+            r"joint_orientations\[4\] \(CLAVICLE_LEFT\): expected 4 numbers",
+        ),
+        (
+            _broken(lambda d: d["frames"][1]["bodies"][1].pop("joint_orientations")),
+            r"frames\[1\]\.bodies\[1\]: missing 'joint_orientations'",
+        ),
         (_broken(_set((*BODY, "body_id"), 1)), r"frames\[1\]\.bodies: duplicate body_id"),
-        (_broken(_set((*BODY, "body_id"), -1)),
-         r"frames\[1\]\.bodies\[1\]\.body_id: expected a non-negative integer"),
-        (_broken(_set(("frames", 1, "num_bodies"), 3)),
-         r"frames\[1\]: num_bodies is 3 but 2 bodies are listed"),
-        (_broken(_set(("frames", 2, "timestamp_usec"), 799977)),
-         r"frames\[2\]\.timestamp_usec 799977 does not follow frames\[1\]'s 799977"),
-        (_broken(_set(("frames", 0, "timestamp_usec"), 1.5)),
-         r"frames\[0\]\.timestamp_usec: expected a non-negative integer"),
+        (
+            _broken(_set((*BODY, "body_id"), -1)),
+            r"frames\[1\]\.bodies\[1\]\.body_id: expected a non-negative integer",
+        ),
+        (
+            _broken(_set(("frames", 1, "num_bodies"), 3)),
+            r"frames\[1\]: num_bodies is 3 but 2 bodies are listed",
+        ),
+        (
+            _broken(_set(("frames", 2, "timestamp_usec"), 799977)),
+            r"frames\[2\]\.timestamp_usec 799977 does not follow frames\[1\]'s 799977",
+        ),
+        (
+            _broken(_set(("frames", 0, "timestamp_usec"), 1.5)),
+            r"frames\[0\]\.timestamp_usec: expected a non-negative integer",
+        ),
         (_broken(lambda d: d["frames"][0].pop("frame_id")), r"frames\[0\]: missing 'frame_id'"),
         (_broken(_set(("joint_names", 0), "HIPS")), r"joint_names: expected the 32 K4ABT"),
-        (_broken(_set((*BODY, "joint_confidence_levels"), [2] * 31)),
-         r"frames\[1\]\.bodies\[1\]\.joint_confidence_levels: expected 32 integers"),
+        (
+            _broken(_set((*BODY, "joint_confidence_levels"), [2] * 31)),
+            r"frames\[1\]\.bodies\[1\]\.joint_confidence_levels: expected 32 integers",
+        ),
         (_broken(_set(("start_offset_usec",), "soon")), r"start_offset_usec: expected a non-neg"),
     ],
 )
@@ -283,8 +329,9 @@ def test_build_body_track_picks_the_most_seen_body_and_leaves_gaps() -> None:
     np.testing.assert_array_equal(track.times_ns, [766_644_000, 799_977_000])  # body 1
     other = build_body_track(rec, body_id=2)
     assert len(other) == 1
-    np.testing.assert_allclose(other.positions_in_camera_m[0],
-                               rec.frames[1].bodies[1].positions_in_camera_m)
+    np.testing.assert_allclose(
+        other.positions_in_camera_m[0], rec.frames[1].bodies[1].positions_in_camera_m
+    )
     with pytest.raises(ValueError, match="body 7 appears in no frame"):
         build_body_track(rec, body_id=7)
     with pytest.raises(ValueError, match="no tracked body"):
@@ -296,11 +343,13 @@ def test_build_body_track_picks_the_most_seen_body_and_leaves_gaps() -> None:
 # --------------------------------------------------------------------------------------------
 
 LEVEL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # K4A axes in robot
-ROBOT_T_TOP = RigidTransform(Rotation.from_euler("y", 20, degrees=True).as_matrix() @ LEVEL,
-                             np.array([0.05, 0.0, 1.9]))
+ROBOT_T_TOP = RigidTransform(
+    Rotation.from_euler("y", 20, degrees=True).as_matrix() @ LEVEL, np.array([0.05, 0.0, 1.9])
+)
 ROBOT_T_BOTTOM = RigidTransform(
     Rotation.from_euler("zy", [-8, -15], degrees=True).as_matrix() @ LEVEL,
-    np.array([0.12, 0.2, 0.6]))
+    np.array([0.12, 0.2, 0.6]),
+)
 PAIR_OFFSET_NS = 16_000_000  # bottom's device clock runs 16 ms behind top's
 PAIR_FRAMES = 45
 
@@ -320,9 +369,13 @@ def _pair_motion(t_s: FloatArray, rng: np.random.Generator) -> FloatArray:
     return out
 
 
-def _pair_recording(robot_T_camera: RigidTransform, stamp_usec: NDArray[np.int64],
-                    truth_m: FloatArray,
-                    rng: np.random.Generator, source: str) -> K4abtRecording:
+def _pair_recording(
+    robot_T_camera: RigidTransform,
+    stamp_usec: NDArray[np.int64],
+    truth_m: FloatArray,
+    rng: np.random.Generator,
+    source: str,
+) -> K4abtRecording:
     pos = robot_T_camera.inverse().apply(truth_m)
     pos += rng.normal(scale=0.008, size=pos.shape)
     # No confidence in the format: occluded-and-predicted joints (5 cm off) and glitches
@@ -353,9 +406,11 @@ def write_pair_fixtures() -> None:
     kw: dict[str, Any] = {"indent": None, "position_decimals_mm": 0, "orientation_decimals": 3}
     PAIR_TOP.write_text(write_k4abt_json(top, **kw))
     PAIR_BOTTOM.write_text(write_k4abt_json(bottom, **kw))
-    truth = {"top_T_bottom": ROBOT_T_TOP.inverse().compose(ROBOT_T_BOTTOM).as_matrix().tolist(),
-             "bottom_time_offset_ns": PAIR_OFFSET_NS,
-             "note": "written by tests/perception/test_k4abt_json.py; noise 8 mm"}
+    truth = {
+        "top_T_bottom": ROBOT_T_TOP.inverse().compose(ROBOT_T_BOTTOM).as_matrix().tolist(),
+        "bottom_time_offset_ns": PAIR_OFFSET_NS,
+        "note": "written by tests/perception/test_k4abt_json.py; noise 8 mm",
+    }
     PAIR_TRUTH.write_text(json.dumps(truth, indent=2) + "\n")
 
 
@@ -377,10 +432,12 @@ def test_calibration_from_a_pair_of_k4abt_json_files() -> None:
     mapped_err = fit.transform.apply(joints_in_bottom) - top_T_bottom.apply(joints_in_bottom)
     body_mm = float(np.sqrt(np.mean(np.sum(np.square(mapped_err), axis=1)))) * 1000
     offset_err_ms = (fit.time_offset_ns - truth["bottom_time_offset_ns"]) / MS
-    print(f"\nk4abt-json pair: camera origin {dt_mm:.2f} mm, {dr_deg:.3f} deg, on the body "
-          f"{body_mm:.2f} mm RMS, offset error {offset_err_ms:+.2f} ms, RMSE "
-          f"{fit.rmse_xyz_m.round(4).tolist()} m, {fit.n_rejected} of "
-          f"{fit.n_points + fit.n_rejected} pairs rejected")
+    print(
+        f"\nk4abt-json pair: camera origin {dt_mm:.2f} mm, {dr_deg:.3f} deg, on the body "
+        f"{body_mm:.2f} mm RMS, offset error {offset_err_ms:+.2f} ms, RMSE "
+        f"{fit.rmse_xyz_m.round(4).tolist()} m, {fit.n_rejected} of "
+        f"{fit.n_points + fit.n_rejected} pairs rejected"
+    )
     # Over 30 regenerated sessions of this kind (1.5 s, 8 mm noise, unflagged occlusions):
     # rotation ≤ 0.21°, body error ≤ 1.5 mm, camera origin ≤ 7.8 mm (a 2.2 m lever on the
     # rotation error), offset ≤ 1.5 ms. Without the velocity polish of the offset (residual

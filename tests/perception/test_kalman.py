@@ -11,8 +11,12 @@ from scipy.linalg import expm
 from handover.k4abt import Confidence
 from handover.perception.kalman import HandKalman, KalmanParams
 
-MED, LOW, HIGH, NONE = (int(Confidence.MEDIUM), int(Confidence.LOW), int(Confidence.HIGH),
-                        int(Confidence.NONE))
+MED, LOW, HIGH, NONE = (
+    int(Confidence.MEDIUM),
+    int(Confidence.LOW),
+    int(Confidence.HIGH),
+    int(Confidence.NONE),
+)
 DT = 1.0 / 30.0
 TARGET = np.array([0.7, -0.15, 0.4])
 
@@ -46,6 +50,7 @@ def axis_block(m: np.ndarray, axis: int = 0) -> np.ndarray:
 
 
 # -- convergence ----------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize(("sigma_v", "ratio"), [(1.0, 0.9), (0.1, 0.6)])
 def test_static_target_converges_and_covariance_shrinks(sigma_v: float, ratio: float) -> None:
@@ -88,6 +93,7 @@ def test_zero_weight_does_not_initialise() -> None:
 
 
 # -- gating and re-initialisation -----------------------------------------------------------------
+
 
 def test_gate_rejects_a_1m_outlier_and_counts_it() -> None:
     kf = converged()
@@ -139,6 +145,7 @@ def test_after_a_run_of_rejections_an_untrusted_measurement_does_not_reinitialis
 
 # -- measurement noise from confidence ------------------------------------------------------------
 
+
 @pytest.mark.parametrize(
     ("weight", "level", "sigma"),
     [
@@ -173,6 +180,7 @@ def test_weight_floor_is_configurable() -> None:
 
 # -- coasting -------------------------------------------------------------------------------------
 
+
 def test_coasting_ok_within_max_coast_and_not_after() -> None:
     # a small process noise so that only the time limit decides
     p = KalmanParams(velocity_sigma_m_s=0.05, max_coast_s=0.3)
@@ -198,6 +206,7 @@ def test_coasting_not_ok_before_initialisation() -> None:
 
 
 # -- out-of-order measurements --------------------------------------------------------------------
+
 
 def _moving_filter() -> HandKalman:
     kf = HandKalman(KalmanParams())
@@ -234,6 +243,7 @@ def test_old_measurement_beyond_max_lag_is_dropped() -> None:
 
 # -- prediction and the motion model --------------------------------------------------------------
 
+
 def test_predict_at_does_not_mutate_the_filter() -> None:
     kf = _moving_filter()
     x, P, t = kf.x.copy(), kf.P.copy(), kf.t_s
@@ -253,8 +263,9 @@ def test_predict_at_does_not_mutate_the_filter() -> None:
 
 @settings(max_examples=40, deadline=None)
 @given(tau=st.floats(0.05, 5.0), sigma_v=st.floats(0.05, 3.0), ratio=st.floats(1e-3, 4.0))
-def test_transition_matches_van_loan_and_is_symmetric_psd(tau: float, sigma_v: float,
-                                                           ratio: float) -> None:
+def test_transition_matches_van_loan_and_is_symmetric_psd(
+    tau: float, sigma_v: float, ratio: float
+) -> None:
     # dt/τ ≤ 4: beyond it the reference's matrix exponential (e^{+dt/τ} blocks) loses digits
     dt = ratio * tau
     kf = HandKalman(KalmanParams(tau_v_s=tau, velocity_sigma_m_s=sigma_v))
@@ -305,7 +316,11 @@ def test_covariance_stays_symmetric_psd_over_many_updates() -> None:
     rng = np.random.default_rng(5)
     for k in range(300):
         w = float(rng.uniform(0.0, 1.0))
-        kf.update(k * DT + rng.uniform(0, 0.005), TARGET + rng.normal(0, 0.02, 3), w,
-                  int(rng.integers(0, 4)))
+        kf.update(
+            k * DT + rng.uniform(0, 0.005),
+            TARGET + rng.normal(0, 0.02, 3),
+            w,
+            int(rng.integers(0, 4)),
+        )
     np.testing.assert_allclose(kf.P, kf.P.T, atol=1e-15)
     assert np.min(np.linalg.eigvalsh(kf.P)) > 0

@@ -21,8 +21,10 @@ def hand(side: str, palm: str, centre=(0.7, 0.0, 0.4)) -> np.ndarray:
     The thumb is medial for palms down (left hand: towards robot +y), lateral for palms up."""
     c = np.asarray(centre, dtype=np.float64)
     P = np.zeros((NUM_JOINTS, 3))
-    names = {"left": ("HAND_LEFT", "WRIST_LEFT", "THUMB_LEFT", "HANDTIP_LEFT"),
-             "right": ("HAND_RIGHT", "WRIST_RIGHT", "THUMB_RIGHT", "HANDTIP_RIGHT")}[side]
+    names = {
+        "left": ("HAND_LEFT", "WRIST_LEFT", "THUMB_LEFT", "HANDTIP_LEFT"),
+        "right": ("HAND_RIGHT", "WRIST_RIGHT", "THUMB_RIGHT", "HANDTIP_RIGHT"),
+    }[side]
     h, w, th, tip = (Joint[n] for n in names)
     medial = np.array([0.0, 1.0, 0.0]) if side == "left" else np.array([0.0, -1.0, 0.0])
     thumb = medial if palm == "down" else -medial
@@ -35,9 +37,16 @@ def hand(side: str, palm: str, centre=(0.7, 0.0, 0.4)) -> np.ndarray:
 
 # -- compute_palm_normal --------------------------------------------------------------------------
 
-@pytest.mark.parametrize(("side", "palm", "expected"), [
-    ("left", "down", DOWN), ("left", "up", UP), ("right", "down", DOWN), ("right", "up", UP),
-])
+
+@pytest.mark.parametrize(
+    ("side", "palm", "expected"),
+    [
+        ("left", "down", DOWN),
+        ("left", "up", UP),
+        ("right", "down", DOWN),
+        ("right", "up", UP),
+    ],
+)
 def test_palm_normal_of_synthetic_hands(side: str, palm: str, expected: np.ndarray) -> None:
     n = compute_palm_normal(hand(side, palm), side)  # type: ignore[arg-type]
     assert n is not None
@@ -68,8 +77,11 @@ def test_degenerate_hand_gives_none() -> None:
 
 
 @settings(max_examples=40, deadline=None)
-@given(rotvec=st.lists(st.floats(-3.0, 3.0), min_size=3, max_size=3),
-       side=st.sampled_from(["left", "right"]), palm=st.sampled_from(["up", "down"]))
+@given(
+    rotvec=st.lists(st.floats(-3.0, 3.0), min_size=3, max_size=3),
+    side=st.sampled_from(["left", "right"]),
+    palm=st.sampled_from(["up", "down"]),
+)
 def test_palm_normal_rotates_with_the_hand(rotvec, side, palm) -> None:
     R = Rotation.from_rotvec(rotvec).as_matrix()
     P = hand(side, palm)

@@ -74,17 +74,20 @@ def test_receiver_leaving_is_replaced_by_the_nearest_at_once() -> None:
     assert s.body_id == 3
 
 
-@pytest.mark.parametrize(("chest", "inside"), [
-    ((0.0, 0.0, 1.5), True),
-    ((1.0, 0.0, 1.5), True),  # on the lateral limit
-    ((-1.01, 0.0, 1.5), False),
-    ((1.01, 0.0, 1.5), False),
-    ((0.0, 0.0, 3.86), True),  # on the range limit
-    ((0.0, 0.0, 3.87), False),
-    ((0.0, 0.0, 0.0), False),  # not in front of the sensor
-    ((0.0, 0.0, -1.0), False),
-    ((0.0, 2.5, 1.5), True),  # vertical offset is not part of the corridor test
-])
+@pytest.mark.parametrize(
+    ("chest", "inside"),
+    [
+        ((0.0, 0.0, 1.5), True),
+        ((1.0, 0.0, 1.5), True),  # on the lateral limit
+        ((-1.01, 0.0, 1.5), False),
+        ((1.01, 0.0, 1.5), False),
+        ((0.0, 0.0, 3.86), True),  # on the range limit
+        ((0.0, 0.0, 3.87), False),
+        ((0.0, 0.0, 0.0), False),  # not in front of the sensor
+        ((0.0, 0.0, -1.0), False),
+        ((0.0, 2.5, 1.5), True),  # vertical offset is not part of the corridor test
+    ],
+)
 def test_bodies_outside_the_corridor_are_ignored(chest, inside: bool) -> None:
     s = ReceiverState()
     assert (select_receiver(s, 0.0, [body(4, chest)], P) == 0) is inside

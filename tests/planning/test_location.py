@@ -38,8 +38,9 @@ def test_yawed_hands_hand_computed() -> None:
     loc = compute_handover_location([0.75, -0.15, 0.4], [0.65, 0.15, 0.4], "down", L_H, L_V)
     np.testing.assert_allclose(loc.d_xy, [-0.3162278, 0.9486833, 0.0], atol=1e-7)
     np.testing.assert_allclose(loc.left_gripper_in_robot_m, [0.5339805, 0.1818309, 0.4], atol=1e-7)
-    np.testing.assert_allclose(loc.right_gripper_in_robot_m, [0.6762829, -0.2450765, 0.4],
-                               atol=1e-7)
+    np.testing.assert_allclose(
+        loc.right_gripper_in_robot_m, [0.6762829, -0.2450765, 0.4], atol=1e-7
+    )
 
 
 def test_tilted_hands_line_keeps_grippers_l_h_apart_and_level() -> None:
@@ -59,11 +60,14 @@ def test_offset_parameter() -> None:
     np.testing.assert_allclose(loc.left_gripper_in_robot_m, [0.45, 0.225, 0.4], atol=1e-12)
 
 
-@pytest.mark.parametrize(("left", "right", "match"), [
-    ((0.7, 0.0, 0.4), (0.7, 0.0, 0.4), "coincide"),
-    ((0.7, 0.0, 0.4), (0.7, 0.0, 0.4 + 1e-7), "coincide"),
-    ((0.7, 0.0, 0.3), (0.7, 0.0, 0.5), "vertically"),
-])
+@pytest.mark.parametrize(
+    ("left", "right", "match"),
+    [
+        ((0.7, 0.0, 0.4), (0.7, 0.0, 0.4), "coincide"),
+        ((0.7, 0.0, 0.4), (0.7, 0.0, 0.4 + 1e-7), "coincide"),
+        ((0.7, 0.0, 0.3), (0.7, 0.0, 0.5), "vertically"),
+    ],
+)
 def test_degenerate_hands_raise(left, right, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         compute_handover_location(np.array(left), np.array(right), "down", L_H, L_V)
@@ -78,8 +82,11 @@ def test_bad_mode_raises(mode: str) -> None:
 coord = st.floats(-1.0, 1.0, allow_nan=False)
 
 
-@given(lh=st.tuples(coord, coord, coord), rh=st.tuples(coord, coord, coord),
-       mode=st.sampled_from(["up", "down"]))
+@given(
+    lh=st.tuples(coord, coord, coord),
+    rh=st.tuples(coord, coord, coord),
+    mode=st.sampled_from(["up", "down"]),
+)
 def test_location_invariants(lh, rh, mode) -> None:
     left, right = np.array(lh), np.array(rh)
     assume(np.linalg.norm((right - left)[:2]) > 1e-3)
@@ -97,13 +104,16 @@ def test_location_invariants(lh, rh, mode) -> None:
     assert float(np.dot(loc.d_xy, right - left)) > 0
 
 
-@pytest.mark.parametrize(("d", "yaw"), [
-    ((0.0, 1.0, 0.0), 0.0),
-    ((-1.0, 0.0, 0.0), np.pi / 2),  # +y turned +90° about z is −x
-    ((1.0, 0.0, 0.0), -np.pi / 2),
-    ((0.0, -1.0, 0.0), np.pi),
-    ((-1 / np.sqrt(2), 1 / np.sqrt(2), 0.0), np.pi / 4),
-])
+@pytest.mark.parametrize(
+    ("d", "yaw"),
+    [
+        ((0.0, 1.0, 0.0), 0.0),
+        ((-1.0, 0.0, 0.0), np.pi / 2),  # +y turned +90° about z is −x
+        ((1.0, 0.0, 0.0), -np.pi / 2),
+        ((0.0, -1.0, 0.0), np.pi),
+        ((-1 / np.sqrt(2), 1 / np.sqrt(2), 0.0), np.pi / 4),
+    ],
+)
 def test_yaw_of_direction_hand_computed(d, yaw: float) -> None:
     got = yaw_of_direction(np.array(d))
     assert np.angle(np.exp(1j * (got - yaw))) == pytest.approx(0.0, abs=1e-12)  # mod 2π (±π)

@@ -35,43 +35,84 @@ DESIRED_R = np.array([0.6, -0.225, 0.4])
 
 # -- message builders -----------------------------------------------------------------------------
 
+
 def pose(p, q=Q_DOWN) -> PoseTarget:
-    return PoseTarget(position_in_robot_m=np.asarray(p, dtype=np.float64),
-                      orientation_in_robot_wxyz=np.asarray(q, dtype=np.float64))
+    return PoseTarget(
+        position_in_robot_m=np.asarray(p, dtype=np.float64),
+        orientation_in_robot_wxyz=np.asarray(q, dtype=np.float64),
+    )
 
 
-def arm_state(left=CARRY_L, right=CARRY_R, closed: bool = True, closed_right: bool | None = None,
-              ql=Q_DOWN, qr=Q_DOWN) -> ArmState:
+def arm_state(
+    left=CARRY_L,
+    right=CARRY_R,
+    closed: bool = True,
+    closed_right: bool | None = None,
+    ql=Q_DOWN,
+    qr=Q_DOWN,
+) -> ArmState:
     cr = closed if closed_right is None else closed_right
 
     def side(p, q, c: bool) -> ArmSideState:
-        return ArmSideState(pose=pose(p, q), target=pose(p, q), position_error_m=0.0,
-                            orientation_error_rad=0.0, gripper_closed=c)
+        return ArmSideState(
+            pose=pose(p, q),
+            target=pose(p, q),
+            position_error_m=0.0,
+            orientation_error_rad=0.0,
+            gripper_closed=c,
+        )
 
     z = np.zeros(14)
-    return ArmState(seq=0, stamp_ns=0, status="ok", q_rad=z, dq_rad_s=z, tau_nm=z,
-                    left=side(left, ql, closed), right=side(right, qr, cr), leader="left")
+    return ArmState(
+        seq=0,
+        stamp_ns=0,
+        status="ok",
+        q_rad=z,
+        dq_rad_s=z,
+        tau_nm=z,
+        left=side(left, ql, closed),
+        right=side(right, qr, cr),
+        leader="left",
+    )
 
 
 def estimate(p, w: float, mode: str, valid: bool | None) -> HandEstimate:
-    return HandEstimate(position_in_robot_m=np.asarray(p, dtype=np.float64),
-                        weights=np.array([w, 0.0]), occluded=np.array([False, True]),
-                        stale=np.array([False, False]), palm_mode=mode,
-                        valid=(w > 0.5) if valid is None else valid)
+    return HandEstimate(
+        position_in_robot_m=np.asarray(p, dtype=np.float64),
+        weights=np.array([w, 0.0]),
+        occluded=np.array([False, True]),
+        stale=np.array([False, False]),
+        palm_mode=mode,
+        valid=(w > 0.5) if valid is None else valid,
+    )
 
 
-def fused(t_ns: int, left=LEFT_HAND, right=RIGHT_HAND, wl: float = 0.9, wr: float = 0.9,
-          mode: str = "down", mode_right: str | None = None, valid_left: bool | None = None,
-          valid_right: bool | None = None) -> FusedHands:
-    return FusedHands(seq=1, stamp_ns=t_ns, host_time_ns=t_ns, method="weighted",
-                      sensor_ids=("top", "bottom"),
-                      left=estimate(left, wl, mode, valid_left),
-                      right=estimate(right, wr, mode_right or mode, valid_right))
+def fused(
+    t_ns: int,
+    left=LEFT_HAND,
+    right=RIGHT_HAND,
+    wl: float = 0.9,
+    wr: float = 0.9,
+    mode: str = "down",
+    mode_right: str | None = None,
+    valid_left: bool | None = None,
+    valid_right: bool | None = None,
+) -> FusedHands:
+    return FusedHands(
+        seq=1,
+        stamp_ns=t_ns,
+        host_time_ns=t_ns,
+        method="weighted",
+        sensor_ids=("top", "bottom"),
+        left=estimate(left, wl, mode, valid_left),
+        right=estimate(right, wr, mode_right or mode, valid_right),
+    )
 
 
 def base_state(reached: int = 0, moving: bool = False) -> BaseState:
-    return BaseState(seq=1, stamp_ns=0, pose_in_world=np.zeros(3), moving=moving,
-                     goal_reached_id=reached)
+    return BaseState(
+        seq=1, stamp_ns=0, pose_in_world=np.zeros(3), moving=moving, goal_reached_id=reached
+    )
 
 
 @dataclass
@@ -92,8 +133,13 @@ class Rig:
     def state(self) -> str:
         return self.planner.state
 
-    def step(self, hands: FusedHands | None = None, arm: ArmState | None = None,
-             base: BaseState | None = None, dt_ms: float = 10.0) -> PlannerOutput:
+    def step(
+        self,
+        hands: FusedHands | None = None,
+        arm: ArmState | None = None,
+        base: BaseState | None = None,
+        dt_ms: float = 10.0,
+    ) -> PlannerOutput:
         if hands is not None:
             self.hands, self.hands_recv = hands, self.t
         out = self.planner.step(self.t, self.hands, self.hands_recv, arm, base)
@@ -132,12 +178,17 @@ def gp(p: PoseTarget) -> GripperPose:
 
 def at_desired(r: Rig, **kw) -> ArmState:
     d = r.planner.desired
-    return arm_state(d["left"].position_in_robot_m, d["right"].position_in_robot_m,
-                     ql=d["left"].orientation_in_robot_wxyz,
-                     qr=d["right"].orientation_in_robot_wxyz, **kw)
+    return arm_state(
+        d["left"].position_in_robot_m,
+        d["right"].position_in_robot_m,
+        ql=d["left"].orientation_in_robot_wxyz,
+        qr=d["right"].orientation_in_robot_wxyz,
+        **kw,
+    )
 
 
 # -- the whole sequence ---------------------------------------------------------------------------
+
 
 def test_full_sequence_every_transition_is_an_event_with_a_reason() -> None:
     r = Rig(PlannerParams())
@@ -178,9 +229,16 @@ def test_full_sequence_every_transition_is_an_event_with_a_reason() -> None:
     assert r.state == "done"
 
     chain = [(e.from_state, e.to_state) for e in r.events]
-    assert chain == [("initialise", "pick_up"), ("pick_up", "approach"), ("approach", "track"),
-                     ("track", "return_to_base"), ("return_to_base", "track"),
-                     ("track", "deliver"), ("deliver", "release"), ("release", "done")]
+    assert chain == [
+        ("initialise", "pick_up"),
+        ("pick_up", "approach"),
+        ("approach", "track"),
+        ("track", "return_to_base"),
+        ("return_to_base", "track"),
+        ("track", "deliver"),
+        ("deliver", "release"),
+        ("release", "done"),
+    ]
     assert [e.seq for e in r.events] == list(range(1, len(r.events) + 1))
     assert all(e.reason for e in r.events)
     reasons = [e.reason for e in r.events]
@@ -196,6 +254,7 @@ def test_full_sequence_every_transition_is_an_event_with_a_reason() -> None:
 
 
 # -- initialise and pick-up -----------------------------------------------------------------------
+
 
 def test_before_the_grasp_targets_hold_the_arms_where_they_are() -> None:
     r = rig()
@@ -235,6 +294,7 @@ def test_pickup_hold_counts_from_grippers_first_seen_closed_at_time_zero() -> No
 
 
 # -- approach -------------------------------------------------------------------------------------
+
 
 def _to_approach(r: Rig) -> None:
     r.step(None, arm_state())
@@ -289,14 +349,18 @@ def test_receiver_already_close_gives_a_zero_displacement() -> None:
     _to_approach(r)
     out = None
     for _ in range(80):
-        o = r.step(fused(r.t, left=LEFT_HAND - [0.2, 0, 0], right=RIGHT_HAND - [0.2, 0, 0]),
-                   arm_state(), base_state())
+        o = r.step(
+            fused(r.t, left=LEFT_HAND - [0.2, 0, 0], right=RIGHT_HAND - [0.2, 0, 0]),
+            arm_state(),
+            base_state(),
+        )
         out = out or o.base_command
     assert out is not None
     np.testing.assert_array_equal(out.displacement_m, [0.0, 0.0])
 
 
 # -- tracking loss and resume ---------------------------------------------------------------------
+
 
 def test_short_invalid_sample_does_not_trigger_return_but_a_loss_does() -> None:
     r = rig(lose_after_s=0.1)
@@ -336,6 +400,7 @@ def test_palm_disagreement_while_tracking_sends_the_box_back() -> None:
 
 # -- delivery -------------------------------------------------------------------------------------
 
+
 def test_desired_poses_are_eq_16_for_the_leader_and_the_grasp_for_the_follower() -> None:
     r = rig()
     r.to_track()
@@ -350,12 +415,15 @@ def test_deliver_needs_both_grippers_within_tolerance() -> None:
     r.to_track()
     r.run(0.5, arm=arm_state())
     d = r.planner.desired
-    off = arm_state(d["left"].position_in_robot_m,
-                    d["right"].position_in_robot_m + np.array([0.0, 0.0, 0.025]))
+    off = arm_state(
+        d["left"].position_in_robot_m, d["right"].position_in_robot_m + np.array([0.0, 0.0, 0.025])
+    )
     r.run(0.3, arm=off)
     assert r.state == "track"
-    near = arm_state(d["left"].position_in_robot_m + np.array([0.01, 0.01, 0.0]),
-                     d["right"].position_in_robot_m + np.array([0.0, 0.0, -0.015]))
+    near = arm_state(
+        d["left"].position_in_robot_m + np.array([0.01, 0.01, 0.0]),
+        d["right"].position_in_robot_m + np.array([0.0, 0.0, -0.015]),
+    )
     r.step(fused(r.t), near)
     assert r.state == "deliver"
     assert r.events[-1].reason.startswith("both grippers within 1.5 cm")
@@ -413,20 +481,25 @@ def test_done_needs_grippers_reported_open_for_release_s() -> None:
 
 # -- leader choice --------------------------------------------------------------------------------
 
-@pytest.mark.parametrize(("left_conf", "right_conf", "current", "expected"), [
-    (0.5, 0.9, "right", "left"),  # right hand more confident → left arm leads
-    (0.9, 0.5, "left", "right"),
-    (0.55, 0.5, "left", "left"),  # not by the hysteresis margin (0.1): keep
-    (0.65, 0.5, "left", "right"),
-    (0.5, 0.55, "right", "right"),
-    (0.5, 0.65, "right", "left"),
-    (0.5, 0.55, "left", "left"),  # already left: a small lead of the right hand keeps it
-    (0.55, 0.5, "right", "right"),
-    (0.7, 0.7, "left", "left"),
-    (0.7, 0.7, "right", "right"),
-])
-def test_choose_leader_hand_computed(left_conf: float, right_conf: float, current: str,
-                                     expected: str) -> None:
+
+@pytest.mark.parametrize(
+    ("left_conf", "right_conf", "current", "expected"),
+    [
+        (0.5, 0.9, "right", "left"),  # right hand more confident → left arm leads
+        (0.9, 0.5, "left", "right"),
+        (0.55, 0.5, "left", "left"),  # not by the hysteresis margin (0.1): keep
+        (0.65, 0.5, "left", "right"),
+        (0.5, 0.55, "right", "right"),
+        (0.5, 0.65, "right", "left"),
+        (0.5, 0.55, "left", "left"),  # already left: a small lead of the right hand keeps it
+        (0.55, 0.5, "right", "right"),
+        (0.7, 0.7, "left", "left"),
+        (0.7, 0.7, "right", "right"),
+    ],
+)
+def test_choose_leader_hand_computed(
+    left_conf: float, right_conf: float, current: str, expected: str
+) -> None:
     assert choose_leader(left_conf, right_conf, current, 0.1) == expected  # type: ignore[arg-type]
 
 
@@ -441,6 +514,7 @@ def test_leader_follows_the_more_confident_hand_while_tracking() -> None:
 
 
 # -- commanded targets ----------------------------------------------------------------------------
+
 
 def _track_targets(r: Rig) -> list[tuple[int, ArmTarget]]:
     return [(t, a) for t, a in r.targets if a.mode == "track"]
@@ -470,8 +544,11 @@ def test_leader_target_is_rate_limited() -> None:
     for dt, d, a in steps:
         assert d <= 0.25 * dt + 1e-9
         assert a <= 0.6 * dt + 1e-7  # angle_to_rad (acos) resolves ~1e-8 rad
-    np.testing.assert_allclose(r.targets[-1][1].left.position_in_robot_m,
-                               r.planner.desired["left"].position_in_robot_m, atol=1e-9)
+    np.testing.assert_allclose(
+        r.targets[-1][1].left.position_in_robot_m,
+        r.planner.desired["left"].position_in_robot_m,
+        atol=1e-9,
+    )
 
 
 def test_rate_limit_caps_dt_after_a_long_pause() -> None:
@@ -517,7 +594,7 @@ def test_leader_switch_does_not_jump_the_commanded_poses() -> None:
     n = len(r.targets)
     r.run(0.3, arm=arm_state(), hand_kw={"wl": 0.95, "wr": 0.6})
     assert r.planner.leader == "right"
-    window = r.targets[n - 3:n + 5]
+    window = r.targets[n - 3 : n + 5]
     assert {a.leader for _, a in window} == {"left", "right"}
     for (t0, a), (t1, b) in pairwise(window):
         for side in ("left", "right"):
@@ -559,11 +636,14 @@ def test_hands_stale_just_under_timeout_still_drive_the_target() -> None:
     assert r.state == "track"
 
 
-@pytest.mark.parametrize(("shift", "axis", "bound"), [
-    ((0.6, 0.0, 0.0), 0, 0.72),  # hands far: x clamped to reach_max
-    ((-0.4, 0.0, 0.0), 0, 0.45),  # hands close: x clamped to reach_min
-    ((0.0, 0.0, 0.5), 2, 0.6),  # hands high: z clamped
-])
+@pytest.mark.parametrize(
+    ("shift", "axis", "bound"),
+    [
+        ((0.6, 0.0, 0.0), 0, 0.72),  # hands far: x clamped to reach_max
+        ((-0.4, 0.0, 0.0), 0, 0.45),  # hands close: x clamped to reach_min
+        ((0.0, 0.0, 0.5), 2, 0.6),  # hands high: z clamped
+    ],
+)
 def test_location_clamped_into_reach(shift, axis: int, bound: float) -> None:
     hk = {"left": LEFT_HAND + shift, "right": RIGHT_HAND + shift}
     r = rig(reach_min_m=(0.45, -0.6, 0.1), reach_max_m=(0.72, 0.6, 0.6))

@@ -274,7 +274,7 @@ def _time_to_converge(loop: ClosedLoop, goal: DualArmTarget, seconds: float) -> 
 
 @pytest.mark.parametrize(("shift", "angle", "axis"), MOVES)
 @pytest.mark.parametrize("governed", [False, True])
-def test_both_arms_reach_a_new_pose_within_1cm_2deg(  # noqa: PLR0917 - fixtures
+def test_both_arms_reach_a_new_pose_within_1cm_2deg(
     model: DualArmModel,
     loaded_model: DualArmModel,
     pickup: Pickup,
@@ -324,7 +324,7 @@ def test_both_arms_reach_a_new_pose_within_1cm_2deg(  # noqa: PLR0917 - fixtures
         (np.array(["a"] * 14), np.zeros(14), "q: not numeric"),
     ],
 )
-def test_invalid_joint_inputs_raise(  # noqa: PLR0917 - fixtures
+def test_invalid_joint_inputs_raise(
     model: DualArmModel,
     pickup: Pickup,
     gains: ControllerGains,

@@ -29,18 +29,22 @@ WALL = box((1.0, 0.0, 0.0), (0.1, 0.5, 0.5))  # x from 0.9 to 1.1
 
 # -- capsules -------------------------------------------------------------------------------------
 
+
 def test_ray_through_a_capsule_hits_at_closest_approach_minus_radius() -> None:
     hits = cast_rays(ORIGIN, np.array([[2.0, 0.0, 0.0], [2.0, 1.5, 0.0]]), BAR, NO_BOXES)
     assert hits.blocked.tolist() == [True, True]
     assert hits.first_hit_m[0] == pytest.approx(0.9)  # closest approach at x = 1, minus r
 
 
-@pytest.mark.parametrize("target", [
-    (0.5, 0.0, 0.0),  # stops short of the capsule
-    (2.0, 0.0, 0.5),  # passes 0.2425 m from the axis
-    (-2.0, 0.0, 0.0),  # the other way
-    (2.0, 2.5, 0.0),  # past the end: 0.156 m from the end point (1, 1, 0)
-])
+@pytest.mark.parametrize(
+    "target",
+    [
+        (0.5, 0.0, 0.0),  # stops short of the capsule
+        (2.0, 0.0, 0.5),  # passes 0.2425 m from the axis
+        (-2.0, 0.0, 0.0),  # the other way
+        (2.0, 2.5, 0.0),  # past the end: 0.156 m from the end point (1, 1, 0)
+    ],
+)
 def test_rays_missing_a_capsule(target) -> None:
     hits = cast_rays(ORIGIN, np.array([target], float), BAR, NO_BOXES)
     assert not hits.blocked[0] and hits.first_hit_m[0] == np.inf
@@ -76,6 +80,7 @@ def test_end_margin_shortens_rays_into_capsules() -> None:
 
 # -- boxes ----------------------------------------------------------------------------------------
 
+
 def test_ray_into_a_box_hits_at_its_face() -> None:
     targets = np.array([[2.0, 0.0, 0.0], [2.0, 0.9, 0.0], [2.0, 1.2, 0.0]])
     hits = cast_rays(ORIGIN, targets, NO_CAPS, WALL)
@@ -92,8 +97,12 @@ def test_rotated_box_is_hit_at_its_corner() -> None:
     assert hits.blocked[0]
     assert hits.first_hit_m[0] == pytest.approx(1.0 - 0.1 * np.sqrt(2))
     # a parallel ray 0.15 m to the side passes the diamond's corner (half-diagonal 0.1414 m)
-    off = cast_rays(np.array([0.0, 0.15, 0.0]), np.array([[2.0, 0.15, 0.0]]), NO_CAPS,
-                    box((1, 0, 0), (0.1, 0.1, 0.1), R))
+    off = cast_rays(
+        np.array([0.0, 0.15, 0.0]),
+        np.array([[2.0, 0.15, 0.0]]),
+        NO_CAPS,
+        box((1, 0, 0), (0.1, 0.1, 0.1), R),
+    )
     assert not off.blocked[0]
 
 
@@ -161,8 +170,12 @@ def test_capsule_hits_match_brute_force(a, b, r, target) -> None:
 
 
 @settings(max_examples=80, deadline=None)
-@given(center=vec, half=st.tuples(st.floats(0.05, 0.5), st.floats(0.05, 0.5), st.floats(0.05, 0.5)),
-       rotvec=vec, target=vec)
+@given(
+    center=vec,
+    half=st.tuples(st.floats(0.05, 0.5), st.floats(0.05, 0.5), st.floats(0.05, 0.5)),
+    rotvec=vec,
+    target=vec,
+)
 def test_box_hits_match_brute_force(center, half, rotvec, target) -> None:
     c, h = np.array(center) + np.array([1.5, 0.0, 0.0]), np.array(half)
     R = Rotation.from_rotvec(rotvec).as_matrix()
@@ -187,18 +200,21 @@ def test_box_hits_match_brute_force(center, half, rotvec, target) -> None:
 
 # -- points_inside --------------------------------------------------------------------------------
 
+
 def test_points_inside_boxes_and_capsules() -> None:
     R = Rotation.from_euler("z", 45, degrees=True).as_matrix()
     boxes = box((1.0, 0.0, 0.0), (0.1, 0.1, 0.1), R)
     caps = capsule((0.0, 2.0, 0.0), (0.0, 3.0, 0.0), 0.1)
-    pts = np.array([
-        [1.0, 0.0, 0.0],  # box centre
-        [1.0 + 0.1 * np.sqrt(2) - 1e-6, 0.0, 0.0],  # just inside the rotated corner
-        [1.1, 0.1, 0.0],  # inside the axis-aligned extent but outside the rotated box
-        [0.0, 2.5, 0.09],  # inside the capsule body
-        [0.0, 3.09, 0.0],  # inside the end cap
-        [0.0, 3.0, 0.11],  # just outside the end cap
-        [0.0, 1.85, 0.0],  # beyond the other end
-    ])
+    pts = np.array(
+        [
+            [1.0, 0.0, 0.0],  # box centre
+            [1.0 + 0.1 * np.sqrt(2) - 1e-6, 0.0, 0.0],  # just inside the rotated corner
+            [1.1, 0.1, 0.0],  # inside the axis-aligned extent but outside the rotated box
+            [0.0, 2.5, 0.09],  # inside the capsule body
+            [0.0, 3.09, 0.0],  # inside the end cap
+            [0.0, 3.0, 0.11],  # just outside the end cap
+            [0.0, 1.85, 0.0],  # beyond the other end
+        ]
+    )
     assert points_inside(pts, caps, boxes).tolist() == [True, True, False, True, True, False, False]
     assert points_inside(pts, NO_CAPS, NO_BOXES).tolist() == [False] * len(pts)

@@ -21,12 +21,28 @@ ZERO3 = ((0.0, 0.0, 0.0),) * 3
 def quiet(**kw) -> ReceiverDraw:
     """A hand-made receiver without sway, wander or tremor (every value chosen here)."""
     base = dict(
-        height_m=1.75, step_height_m=0.30, feet_x_m=1.45, hands_height_m=1.45,
-        hands_reach_m=0.35, hands_spacing_m=0.30, hands_lateral_m=0.02, hands_yaw_rad=0.1,
-        palm="down", sway_amp_m=(0.0, 0.0), sway_freq_hz=(0.3, 0.3), sway_phase=(0.0, 0.0),
-        tremor_amp_m=0.0, tremor_freq_hz=10.0, tremor_phase=(0.0, 0.0, 0.0),
-        wander_amp_m=ZERO3, wander_freq_hz=((0.2,) * 3,) * 3, wander_phase=ZERO3,
-        raise_s=0.5, move_after_s=None, move_duration_s=0.8, move_delta_m=(0.0, 0.0, 0.0),
+        height_m=1.75,
+        step_height_m=0.30,
+        feet_x_m=1.45,
+        hands_height_m=1.45,
+        hands_reach_m=0.35,
+        hands_spacing_m=0.30,
+        hands_lateral_m=0.02,
+        hands_yaw_rad=0.1,
+        palm="down",
+        sway_amp_m=(0.0, 0.0),
+        sway_freq_hz=(0.3, 0.3),
+        sway_phase=(0.0, 0.0),
+        tremor_amp_m=0.0,
+        tremor_freq_hz=10.0,
+        tremor_phase=(0.0, 0.0, 0.0),
+        wander_amp_m=ZERO3,
+        wander_freq_hz=((0.2,) * 3,) * 3,
+        wander_phase=ZERO3,
+        raise_s=0.5,
+        move_after_s=None,
+        move_duration_s=0.8,
+        move_delta_m=(0.0, 0.0, 0.0),
     )
     base.update(kw)
     return ReceiverDraw(**base)  # type: ignore[arg-type]
@@ -46,12 +62,15 @@ def segment_errors(m: ReceiverModel, t: float) -> list[float]:
     out = []
     for s in ("LEFT", "RIGHT"):
         sh, el, wr = (P[Joint[f"{n}_{s}"]] for n in ("SHOULDER", "ELBOW", "WRIST"))
-        out += [float(np.linalg.norm(sh - el)) - 0.186 * m.H,
-                float(np.linalg.norm(el - wr)) - 0.146 * m.H]
+        out += [
+            float(np.linalg.norm(sh - el)) - 0.186 * m.H,
+            float(np.linalg.norm(el - wr)) - 0.146 * m.H,
+        ]
     return out
 
 
 # -- anthropometry --------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("t", [0.0, 0.2, 0.5, 1.0, 2.5])
 def test_arm_segments_have_their_anthropometric_lengths(t: float) -> None:
@@ -72,12 +91,20 @@ def test_arm_segments_of_drawn_receivers(experiment: int, seed: int) -> None:
 def test_arm_segments_when_the_hands_are_low_for_a_tall_receiver() -> None:
     # the build of World(default, experiment 4, seed 17): H 1.858 m on a 0.444 m step, hands
     # 1.222 m high and 0.443 m ahead of the shoulders (without its sway and wander)
-    m = model(quiet(height_m=1.858, step_height_m=0.444, hands_height_m=1.222,
-                    hands_reach_m=0.4427, palm="up"))
+    m = model(
+        quiet(
+            height_m=1.858,
+            step_height_m=0.444,
+            hands_height_m=1.222,
+            hands_reach_m=0.4427,
+            palm="up",
+        )
+    )
     assert max(abs(e) for e in segment_errors(m, 2.0)) < 1e-9
 
 
 # -- the hands ------------------------------------------------------------------------------------
+
 
 def test_hands_at_the_requested_centre_spacing_and_yaw_after_raise() -> None:
     m = model(quiet())
@@ -111,8 +138,9 @@ def test_with_sway_and_tremor_the_hands_centre_is_hands_centre() -> None:
         left, right = m.true_hands(t)
         np.testing.assert_allclose(0.5 * (left + right), m.hands_centre(t), atol=1e-12)
         # tremor moves each hand but only by its amplitude (per axis)
-        assert np.linalg.norm(right - left) == pytest.approx(m.d.hands_spacing_m,
-                                                             abs=2 * np.sqrt(3) * m.d.tremor_amp_m)
+        assert np.linalg.norm(right - left) == pytest.approx(
+            m.d.hands_spacing_m, abs=2 * np.sqrt(3) * m.d.tremor_amp_m
+        )
     # sway + wander keep the centre near where it was asked for
     t = np.linspace(0.5, 10.0, 200)
     dev = np.array([m.hands_centre(x) - m.hands_centre0 for x in t])
@@ -144,6 +172,7 @@ def test_joints_are_above_the_floor_with_unit_orientations() -> None:
 
 # -- the mid-way move -----------------------------------------------------------------------------
 
+
 def test_mid_way_move_follows_the_min_jerk_profile_after_the_handover_starts() -> None:
     delta = (0.1, 0.02, -0.05)
     m = model(quiet(move_after_s=0.4, move_duration_s=0.8, move_delta_m=delta))
@@ -151,8 +180,15 @@ def test_mid_way_move_follows_the_min_jerk_profile_after_the_handover_starts() -
     np.testing.assert_allclose(m.hands_centre(5.0), c0, atol=1e-12)  # no start yet: no move
     m.start_handover(2.0)
     m.start_handover(3.0)  # only the first call counts
-    for t, frac in ((2.0, 0.0), (2.3, 0.0), (2.4, 0.0), (2.8, 0.5), (3.0, min_jerk(0.75)),
-                    (3.2, 1.0), (9.0, 1.0)):
+    for t, frac in (
+        (2.0, 0.0),
+        (2.3, 0.0),
+        (2.4, 0.0),
+        (2.8, 0.5),
+        (3.0, min_jerk(0.75)),
+        (3.2, 1.0),
+        (9.0, 1.0),
+    ):
         np.testing.assert_allclose(m.hands_centre(t), c0 + frac * np.array(delta), atol=1e-12)
 
 
@@ -188,6 +224,7 @@ def test_drawn_values_are_inside_the_scenario_ranges() -> None:
 
 # -- min_jerk -------------------------------------------------------------------------------------
 
+
 def test_min_jerk_hand_computed() -> None:
     assert min_jerk(0.0) == 0.0 and min_jerk(1.0) == 1.0
     assert min_jerk(-3.0) == 0.0 and min_jerk(7.0) == 1.0
@@ -208,6 +245,7 @@ def test_min_jerk_symmetric_and_monotonic(tau: float, dt: float) -> None:
 
 
 # -- determinism ----------------------------------------------------------------------------------
+
 
 def test_same_seed_same_receiver_other_seed_other_receiver() -> None:
     a, b, c = drawn(3, 42), drawn(3, 42), drawn(3, 43)

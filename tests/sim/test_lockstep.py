@@ -33,6 +33,7 @@ def run(method: str, experiment: int, rep: int, trace: bool = False) -> Handover
 
 # -- seeds and the world --------------------------------------------------------------------------
 
+
 def test_seed_for_depends_on_experiment_and_repetition_only() -> None:
     assert list(inspect.signature(seed_for).parameters) == ["base_seed", "experiment", "rep"]
     assert seed_for(0, 1, 0) == seed_for(0, 1, 0)
@@ -71,6 +72,7 @@ def test_two_methods_see_the_same_world_until_their_robots_diverge() -> None:
 
 # -- determinism ----------------------------------------------------------------------------------
 
+
 def test_same_seed_twice_gives_the_same_result_and_events() -> None:
     a = run("top", 1, 0)
     b = run("top", 1, 0, trace=True)  # a second run (tracing only observes)
@@ -80,6 +82,7 @@ def test_same_seed_twice_gives_the_same_result_and_events() -> None:
 
 
 # -- outcomes -------------------------------------------------------------------------------------
+
 
 def test_weighted_fusion_delivers_in_experiment_1() -> None:
     r = run("weighted", 1, 0, trace=True)
@@ -110,6 +113,7 @@ def test_table1_pattern_for_single_sensors(rep: int) -> None:
 
 # -- Table I runner and calibration ---------------------------------------------------------------
 
+
 def test_run_table1_rejects_unknown_methods_and_experiments() -> None:
     with pytest.raises(ValueError, match="valid: top, bottom, average, weighted, kalman"):
         run_table1(SC, methods=("median",), reps=1, jobs=1)
@@ -120,16 +124,24 @@ def test_run_table1_rejects_unknown_methods_and_experiments() -> None:
 def test_sim_calibration_is_the_true_mount_plus_the_drawn_error() -> None:
     from scipy.spatial.transform import Rotation
 
-    exact = SC.model_copy(update={"calibration_error": SC.calibration_error.model_copy(
-        update={"translation_sigma_m": 0.0, "rotation_sigma_deg": 0.0})})
+    exact = SC.model_copy(
+        update={
+            "calibration_error": SC.calibration_error.model_copy(
+                update={"translation_sigma_m": 0.0, "rotation_sigma_deg": 0.0}
+            )
+        }
+    )
     cal = build_sim_calibration(exact, np.random.default_rng(0))
     assert [c.sensor_id for c in cal.sensors] == ["top", "bottom"]
     assert cal.reference_sensor == "top"
     for c, s in zip(cal.sensors, SC.sensors, strict=True):
         np.testing.assert_allclose(c.position_in_robot_m, s.position_in_robot_m, atol=1e-12)
         w, x, y, z = c.orientation_in_robot_wxyz
-        np.testing.assert_allclose(Rotation.from_quat([x, y, z, w]).as_matrix(),
-                                   camera_rotation_in_base(s.pitch_deg, s.yaw_deg), atol=1e-9)
+        np.testing.assert_allclose(
+            Rotation.from_quat([x, y, z, w]).as_matrix(),
+            camera_rotation_in_base(s.pitch_deg, s.yaw_deg),
+            atol=1e-9,
+        )
     noisy_a = build_sim_calibration(SC, np.random.default_rng(4))
     noisy_b = build_sim_calibration(SC, np.random.default_rng(4))
     assert noisy_a.model_dump_json() == noisy_b.model_dump_json()  # same rng, same error

@@ -96,15 +96,23 @@ def test_experiment_lookup_names_the_choices() -> None:
         load_scenario("default").experiment(7)
 
 
-@pytest.mark.parametrize(("value", "lo", "hi"), [([1.0, 2.0], 1.0, 2.0), ((0.5, 0.5), 0.5, 0.5),
-                                                 (3.0, 3.0, 3.0), ({"lo": -1, "hi": 1}, -1.0, 1.0)])
+@pytest.mark.parametrize(
+    ("value", "lo", "hi"),
+    [
+        ([1.0, 2.0], 1.0, 2.0),
+        ((0.5, 0.5), 0.5, 0.5),
+        (3.0, 3.0, 3.0),
+        ({"lo": -1, "hi": 1}, -1.0, 1.0),
+    ],
+)
 def test_range_accepts_pairs_scalars_and_tables(value, lo: float, hi: float) -> None:
     r = Range.model_validate(value)
     assert (r.lo, r.hi) == (lo, hi)
 
 
-@pytest.mark.parametrize("value", [[2.0, 1.0], [1.0, 2.0, 3.0], [1.0], [float("nan"), 1.0],
-                                   [0.0, float("inf")], "1-2"])
+@pytest.mark.parametrize(
+    "value", [[2.0, 1.0], [1.0, 2.0, 3.0], [1.0], [float("nan"), 1.0], [0.0, float("inf")], "1-2"]
+)
 def test_range_rejects_bad_values(value) -> None:
     with pytest.raises(ValidationError):
         Range.model_validate(value)

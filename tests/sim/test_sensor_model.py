@@ -31,12 +31,22 @@ SC = load_scenario("default")
 # the top sensor's spec with 5 hand rays (the centre and 4 rim points) fixed here, so that the
 # hand-computed partial occlusions below do not depend on the packaged scenario's choice
 TOP: SensorSpec = SC.sensors[0].model_copy(
-    update={"tracker": SC.sensors[0].tracker.model_copy(update={"hand_samples": 5})})
+    update={"tracker": SC.sensors[0].tracker.model_copy(update={"hand_samples": 5})}
+)
 HAND = int(Joint.HAND_LEFT)
 RATE = TOP.rate_hz
 POSE = SensorPose(camera_rotation_in_base(0.0, 0.0), np.zeros(3))
-THIN = {k: 1e-4 for k in ("torso_radius_m", "upper_arm_radius_m", "forearm_radius_m",
-                          "thigh_radius_m", "shank_radius_m", "head_radius_m")}
+THIN = {
+    k: 1e-4
+    for k in (
+        "torso_radius_m",
+        "upper_arm_radius_m",
+        "forearm_radius_m",
+        "thigh_radius_m",
+        "shank_radius_m",
+        "head_radius_m",
+    )
+}
 ORIENT = np.tile([1.0, 0.0, 0.0, 0.0], (NUM_JOINTS, 1))
 NO_CAPS, NO_BOXES = Capsules.empty(), Boxes.empty()
 
@@ -68,8 +78,9 @@ def capture(sm: SensorModel, k: int, P: np.ndarray, boxes: Boxes = NO_BOXES) -> 
 
 def corner(y_edge: float, z_edge: float) -> Boxes:
     """A box at x = 1 m covering y ≥ y_edge and z ≥ z_edge (0.4 m beyond each edge)."""
-    return Boxes(np.array([[1.0, y_edge + 0.2, z_edge + 0.2]]), np.eye(3)[None],
-                 np.array([[0.05, 0.2, 0.2]]))
+    return Boxes(
+        np.array([[1.0, y_edge + 0.2, z_edge + 0.2]]), np.eye(3)[None], np.array([[0.05, 0.2, 0.2]])
+    )
 
 
 # The hand's 5 rays cross x = 1 m at the centre (0, 0) and the rim points (y, z) = (∓2.25, 0)
@@ -80,6 +91,7 @@ PART = corner(-0.005, -0.01)
 
 
 # -- camera mount ---------------------------------------------------------------------------------
+
 
 def test_camera_rotation_at_zero_pitch_and_yaw() -> None:
     R = camera_rotation_in_base(0.0, 0.0)
@@ -94,17 +106,18 @@ def _axis(pitch: float, yaw: float) -> tuple[float, float, float]:
     return (np.cos(p) * np.cos(y), np.cos(p) * np.sin(y), np.sin(p))
 
 
-
-
-@pytest.mark.parametrize(("pitch", "yaw"), [
-    (30.0, 0.0),  # looks up
-    (-15.0, 0.0),  # the top sensor
-    (55.0, 0.0),  # the bottom sensor
-    (0.0, 90.0),  # looks left
-    (0.0, -30.0),
-    pytest.param(55.0, 90.0),
-    pytest.param(30.0, 20.0),
-])
+@pytest.mark.parametrize(
+    ("pitch", "yaw"),
+    [
+        (30.0, 0.0),  # looks up
+        (-15.0, 0.0),  # the top sensor
+        (55.0, 0.0),  # the bottom sensor
+        (0.0, 90.0),  # looks left
+        (0.0, -30.0),
+        pytest.param(55.0, 90.0),
+        pytest.param(30.0, 20.0),
+    ],
+)
 def test_camera_rotation_aims_the_optical_axis(pitch: float, yaw: float) -> None:
     R = camera_rotation_in_base(pitch, yaw)
     np.testing.assert_allclose(R[:, 2], _axis(pitch, yaw), atol=1e-12)
@@ -117,26 +130,31 @@ def test_pose_in_world_follows_the_base() -> None:
     pose = sm.pose_in_world(np.array([1.0, 2.0, np.pi / 2]), 1.1)
     # mount (0.05, 0, 0.8) on a base at (1, 2) turned 90°, base frame 1.1 m up
     np.testing.assert_allclose(pose.position_m, [1.0, 2.05, 1.9], atol=1e-12)
-    np.testing.assert_allclose(pose.rotation[:, 2], [0.0, np.cos(np.radians(15)),
-                                                     -np.sin(np.radians(15))], atol=1e-12)
+    np.testing.assert_allclose(
+        pose.rotation[:, 2], [0.0, np.cos(np.radians(15)), -np.sin(np.radians(15))], atol=1e-12
+    )
     p = np.array([[1.0, 3.0, 1.9]])  # 0.95 m in front, on the (horizontal) base axis
     np.testing.assert_allclose(pose.to_camera(p) @ pose.rotation.T + pose.position_m, p)
 
 
 # -- field of view and range ----------------------------------------------------------------------
 
-@pytest.mark.parametrize(("where", "visible"), [
-    ((2.0, 2.0 * np.tan(np.radians(35.0)), 0.3), True),  # horizontal half-FOV is 37.5°
-    ((2.0, 2.0 * np.tan(np.radians(40.0)), 0.3), False),
-    ((2.0, -2.0 * np.tan(np.radians(40.0)), 0.3), False),
-    ((2.0, 0.3, 2.0 * np.tan(np.radians(30.0))), True),  # vertical half-FOV is 32.5°
-    ((2.0, 0.3, -2.0 * np.tan(np.radians(35.0))), False),
-    ((3.8, 0.3, 0.0), True),  # range 0.5-3.86 m
-    ((3.9, 0.3, 0.0), False),
-    ((0.55, 0.05, 0.0), True),
-    ((0.45, 0.05, 0.0), False),
-    ((-2.0, 0.3, 0.0), False),  # behind
-])
+
+@pytest.mark.parametrize(
+    ("where", "visible"),
+    [
+        ((2.0, 2.0 * np.tan(np.radians(35.0)), 0.3), True),  # horizontal half-FOV is 37.5°
+        ((2.0, 2.0 * np.tan(np.radians(40.0)), 0.3), False),
+        ((2.0, -2.0 * np.tan(np.radians(40.0)), 0.3), False),
+        ((2.0, 0.3, 2.0 * np.tan(np.radians(30.0))), True),  # vertical half-FOV is 32.5°
+        ((2.0, 0.3, -2.0 * np.tan(np.radians(35.0))), False),
+        ((3.8, 0.3, 0.0), True),  # range 0.5-3.86 m
+        ((3.9, 0.3, 0.0), False),
+        ((0.55, 0.05, 0.0), True),
+        ((0.45, 0.05, 0.0), False),
+        ((-2.0, 0.3, 0.0), False),  # behind
+    ],
+)
 @pytest.mark.parametrize("joint", [Joint.NOSE, Joint.HEAD])  # not ray-traced / ray-traced
 def test_field_of_view_and_range(where, visible: bool, joint: Joint) -> None:
     sm = model()
@@ -149,6 +167,7 @@ def test_field_of_view_and_range(where, visible: bool, joint: Joint) -> None:
 
 
 # -- measurement noise ----------------------------------------------------------------------------
+
 
 def _errors(s: SensorSpec, n: int, seed: int = 0) -> np.ndarray:
     """(frames, 32, 3) measured − true positions (camera frame) of a static, fully seen body."""
@@ -177,8 +196,14 @@ def test_systematic_error_is_constant_and_within_the_spec_bound() -> None:
 
 
 def test_distance_dependent_bias_points_away_from_the_sensor() -> None:
-    s = spec(noise={"white_sigma_m": 0.0, "correlated_sigma_m": 0.0, "systematic_const_m": 0.0,
-                    "systematic_fraction": 0.001})
+    s = spec(
+        noise={
+            "white_sigma_m": 0.0,
+            "correlated_sigma_m": 0.0,
+            "systematic_const_m": 0.0,
+            "systematic_fraction": 0.001,
+        }
+    )
     err = _errors(s, 12)[-1]
     cam = POSE.to_camera(joints())
     dist = np.linalg.norm(cam, axis=1)
@@ -204,6 +229,7 @@ def test_random_error_statistics() -> None:
 
 # -- occlusion ------------------------------------------------------------------------------------
 
+
 def test_fully_hidden_hand_is_low_and_repeated_bit_identically() -> None:
     sm = model()
     frames = []
@@ -220,12 +246,17 @@ def test_fully_hidden_hand_is_low_and_repeated_bit_identically() -> None:
         assert b.position_in_camera_m[HAND].tobytes() == held.tobytes()
         assert b.confidence[Joint.HEAD] == int(Confidence.MEDIUM)
     # the rest of the body is still measured (noise changes it frame to frame)
-    assert bodies[20].position_in_camera_m[Joint.HEAD].tobytes() != \
-        bodies[21].position_in_camera_m[Joint.HEAD].tobytes()
+    assert (
+        bodies[20].position_in_camera_m[Joint.HEAD].tobytes()
+        != bodies[21].position_in_camera_m[Joint.HEAD].tobytes()
+    )
     # which eq. 3 sees as occluded
     st, p = HandConfidenceState(), ConfidenceParams()
-    cs = [update_hand_confidence(st, k / RATE, b.position_in_camera_m[HAND].astype(float), p)
-          for k, b in enumerate(bodies) if b is not None]
+    cs = [
+        update_hand_confidence(st, k / RATE, b.position_in_camera_m[HAND].astype(float), p)
+        for k, b in enumerate(bodies)
+        if b is not None
+    ]
     assert all(c.occluded and c.weight == 0.0 for c in cs[-14:])
 
 
@@ -243,8 +274,11 @@ def test_partly_hidden_hand_is_low_and_flickers_towards_the_sensor() -> None:
         assert sm.last_visibility[HAND] == pytest.approx(2 / 5)
         low.append(b.confidence[HAND] == int(Confidence.LOW))
         depth.append(float(b.position_in_camera_m[HAND, 2]))
-        ws.append(update_hand_confidence(st, k / RATE, b.position_in_camera_m[HAND].astype(float),
-                                         p).weight)
+        ws.append(
+            update_hand_confidence(
+                st, k / RATE, b.position_in_camera_m[HAND].astype(float), p
+            ).weight
+        )
     assert all(low)
     deficit = 2.0 - np.array(depth)  # true depth 2 m; snaps are up to 15 cm towards the sensor
     assert np.sum(deficit > 0.03) >= 10
@@ -273,9 +307,15 @@ def test_hiding_repeats_the_last_output_even_a_flickered_one() -> None:
 
 
 def test_partial_visibility_without_flicker_follows_slowly() -> None:
-    s = spec(tracker={"drift_sigma_m": 0.0, "flicker_probability": 0.0},
-             noise={"white_sigma_m": 0.0, "correlated_sigma_m": 0.0, "systematic_const_m": 0.0,
-                    "systematic_fraction": 0.0})
+    s = spec(
+        tracker={"drift_sigma_m": 0.0, "flicker_probability": 0.0},
+        noise={
+            "white_sigma_m": 0.0,
+            "correlated_sigma_m": 0.0,
+            "systematic_const_m": 0.0,
+            "systematic_fraction": 0.0,
+        },
+    )
     sm = model(s)
     for k in range(12):
         capture(sm, k, joints())
@@ -291,6 +331,7 @@ def test_partial_visibility_without_flicker_follows_slowly() -> None:
 
 
 # -- tracking lost and found ----------------------------------------------------------------------
+
 
 def test_body_found_after_found_time_lost_when_torso_hidden_and_found_again() -> None:
     blind = Boxes(np.array([[0.7, 0.0, 0.0]]), np.eye(3)[None], np.array([[0.05, 3.0, 3.0]]))
@@ -325,6 +366,7 @@ def test_frame_metadata() -> None:
 
 
 # -- determinism ----------------------------------------------------------------------------------
+
 
 def _run(seed: int) -> list[bytes]:
     sm = model(seed=seed)

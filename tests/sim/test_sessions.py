@@ -74,8 +74,9 @@ def fused(method: str, seed: int = SEED) -> Run:
         valid.append(out.left.valid)
         pos.append(np.asarray(out.left.position_in_robot_m))
     ts = np.array(t)
-    truth = np.column_stack([np.interp(ts, so.truth_times_s, so.truth_left_in_robot_m[:, k])
-                             for k in range(3)])
+    truth = np.column_stack(
+        [np.interp(ts, so.truth_times_s, so.truth_left_in_robot_m[:, k]) for k in range(3)]
+    )
     return Run(ts, sensor, np.array(w), np.array(occ), np.array(valid), np.array(pos), truth)
 
 
@@ -84,6 +85,7 @@ def bottom_rows(r: Run) -> np.ndarray:
 
 
 # -- the scripted session itself ------------------------------------------------------------------
+
 
 def test_scripted_occlusion_closes_and_reopens_the_bottom_view() -> None:
     so = scripted(SEED)
@@ -99,10 +101,14 @@ def test_scripted_occlusion_closes_and_reopens_the_bottom_view() -> None:
     lat = [a - f.host_time_ns / 1e9 for a, f in so.frames]
     assert min(lat) >= 0.045 - 1e-6 and max(lat) <= 0.055 + 1e-6
     # the bottom sensor's left hand: LOW and repeated while hidden
-    hidden = [f.body for a, f in so.frames if f.sensor_id == "bottom"
-              and t0 + 0.05 < f.host_time_ns / 1e9 < t1 - 0.05]
-    assert hidden and all(b is not None and b.confidence[HAND] == int(Confidence.LOW)
-                          for b in hidden)
+    hidden = [
+        f.body
+        for a, f in so.frames
+        if f.sensor_id == "bottom" and t0 + 0.05 < f.host_time_ns / 1e9 < t1 - 0.05
+    ]
+    assert hidden and all(
+        b is not None and b.confidence[HAND] == int(Confidence.LOW) for b in hidden
+    )
     assert len({b.position_in_camera_m[HAND].tobytes() for b in hidden if b is not None}) == 1
 
 
@@ -110,8 +116,9 @@ def test_scripted_occlusion_is_deterministic() -> None:
     a = simulate_scripted_occlusion(SC, 5, duration_s=1.5)
     b = simulate_scripted_occlusion(SC, 5, duration_s=1.5)
     c = simulate_scripted_occlusion(SC, 6, duration_s=1.5)
-    assert [(x, f.model_dump_json()) for x, f in a.frames] == \
-        [(x, f.model_dump_json()) for x, f in b.frames]
+    assert [(x, f.model_dump_json()) for x, f in a.frames] == [
+        (x, f.model_dump_json()) for x, f in b.frames
+    ]
     np.testing.assert_array_equal(a.truth_left_in_robot_m, b.truth_left_in_robot_m)
     assert not np.allclose(a.truth_left_in_robot_m, c.truth_left_in_robot_m)
     assert np.isnan(a.occluded_interval_s[0])  # too short for the box to arrive
@@ -132,6 +139,7 @@ def test_tracking_session_sees_the_receiver_with_both_sensors() -> None:
 
 
 # -- Fig. 8: the weights --------------------------------------------------------------------------
+
 
 def test_bottom_weight_drops_below_half_before_its_hand_is_repeated() -> None:
     r = fused("weighted")

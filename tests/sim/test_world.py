@@ -18,11 +18,20 @@ WANT_DOWN = (np.array([0.6, 0.225, 0.4]), np.array([0.6, -0.225, 0.4]))
 
 
 def judge(grippers, mode_true: str = "down", mode_planner: str = "down", tol: float = 0.05):
-    return judge_delivery(grippers, (LEFT_HAND, RIGHT_HAND), mode_true, mode_planner,  # type: ignore[arg-type]
-                          0.45, 0.25, 0.10, tol)
+    return judge_delivery(
+        grippers,
+        (LEFT_HAND, RIGHT_HAND),
+        mode_true,
+        mode_planner,  # type: ignore[arg-type]
+        0.45,
+        0.25,
+        0.10,
+        tol,
+    )
 
 
 # -- judge_delivery -------------------------------------------------------------------------------
+
 
 def test_delivery_at_the_asked_place_succeeds() -> None:
     j = judge(WANT_DOWN)
@@ -65,9 +74,11 @@ def test_swapped_grippers_are_wrong() -> None:
 
 # -- BaseMotion -----------------------------------------------------------------------------------
 
+
 def goto(goal_id: int, dx: float, dy: float = 0.0) -> BaseCommand:
-    return BaseCommand(seq=goal_id, stamp_ns=0, mode="goto", goal_id=goal_id,
-                       displacement_m=np.array([dx, dy]))
+    return BaseCommand(
+        seq=goal_id, stamp_ns=0, mode="goto", goal_id=goal_id, displacement_m=np.array([dx, dy])
+    )
 
 
 def drive(b: BaseMotion, seconds: float, dt: float = 0.01) -> list[tuple[float, float, bool]]:
@@ -139,6 +150,7 @@ def test_base_state_message() -> None:
 
 # -- the box and frames ---------------------------------------------------------------------------
 
+
 def test_box_pose_from_grippers_hand_computed() -> None:
     c, R = box_pose_from_grippers(WANT_DOWN[0].copy(), WANT_DOWN[1].copy(), (0.45, 0.35, 0.25))
     # held by its top side edges: centre l_v/2 below the grippers' midpoint
@@ -147,8 +159,9 @@ def test_box_pose_from_grippers_hand_computed() -> None:
     np.testing.assert_allclose(np.abs(R[:, 1]), [1, 0, 0], atol=1e-12)  # depth: along x
     np.testing.assert_allclose(R[:, 2], [0, 0, 1], atol=1e-12)  # up
     # grippers at different heights: the lateral axis stays horizontal
-    c, R = box_pose_from_grippers(np.array([0.6, 0.2, 0.5]), np.array([0.6, -0.2, 0.4]),
-                                  (0.45, 0.35, 0.25))
+    c, R = box_pose_from_grippers(
+        np.array([0.6, 0.2, 0.5]), np.array([0.6, -0.2, 0.4]), (0.45, 0.35, 0.25)
+    )
     np.testing.assert_allclose(c, [0.6, 0.0, 0.325])
     np.testing.assert_allclose(R[:, 0], [0, 1, 0], atol=1e-12)
     np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
@@ -170,8 +183,10 @@ def test_world_frames_hand_computed() -> None:
     np.testing.assert_allclose(w.to_robot(np.array([1.0, 3.0, 1.1])), [1.0, 0.0, 0.0], atol=1e-12)
 
 
-@given(pose=st.tuples(st.floats(-5, 5), st.floats(-5, 5), st.floats(-3.2, 3.2)),
-       p=st.tuples(st.floats(-3, 3), st.floats(-3, 3), st.floats(-3, 3)))
+@given(
+    pose=st.tuples(st.floats(-5, 5), st.floats(-5, 5), st.floats(-3.2, 3.2)),
+    p=st.tuples(st.floats(-3, 3), st.floats(-3, 3), st.floats(-3, 3)),
+)
 def test_to_robot_and_to_world_are_inverse(pose, p) -> None:
     w = World(SC, 1, 0)
     w.base.pose[:] = pose

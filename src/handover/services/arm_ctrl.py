@@ -85,15 +85,18 @@ class ArmCtrlService:
             log.warning("e-stop %s: %s", "engaged" if e.msg.engaged else "released", e.msg.reason)
         latest = self.target_in.latest()
         if latest is not None:
-            self.loop.on_target(now_ns, latest.msg)
+            # One clock for the governor: the simulated one when simulating, so the watchdog
+            # never compares a wall-clock arrival with a simulated tick.
+            self.loop.on_target(self.sim.time_ns if self.sim is not None else now_ns, latest.msg)
         if self.sim is not None:
             if not self._started:
                 # start the simulated clock with the loop, not when the backend was built
                 self.sim.idle(max((now_ns - self.sim.time_ns) // round(self.sim.dt_s * 1e9), 0))
                 self._started = True
             # Keep simulated time with the wall clock: integrate every millisecond that passed.
+            # Never ahead of it: a loop iteration early by a fraction of a step integrates none.
             due = (now_ns - self.sim.time_ns) // round(self.sim.dt_s * 1e9)
-            n = int(min(max(due, 1), self.settings.max_catch_up_steps))
+            n = int(min(max(due, 0), self.settings.max_catch_up_steps))
             if due > n:
                 self._lag_steps += int(due - n)
                 self.bus.counters["sim_lag_steps"] = self._lag_steps

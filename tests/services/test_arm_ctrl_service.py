@@ -1,0 +1,61 @@
+"""The arm controller service (sim backend) stepped in-process: watchdog and e-stop."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from handover import codec
+from handover.keys import ARM_ESTOP, ARM_STATE, ARM_TARGET
+from handover.msgs import ArmState, ArmTarget, EStop
+from handover.services.arm_ctrl import ArmCtrlService, ArmCtrlSettings
+from tests.helpers import BusFactory, wait_until
+
+
+def test_watchdog_holds_and_estop_stops(bus_factory: BusFactory) -> None:
+    bus = bus_factory("arm_test")
+    svc = ArmCtrlService(ArmCtrlSettings(name="arm_test"), bus)
+    me = bus_factory("driver")
+    states: list[ArmState] = []
+    me.subscribe(
+        ARM_STATE,
+        ArmState,
+        mode="fifo",
+        depth=10_000,
+        wake=False,
+        on_sample=lambda s: states.append(codec.decode(ArmState, s.payload)),
+    )
+    tgt_pub = me.publisher(ARM_TARGET, ArmTarget, block=True)
+    estop_pub = me.publisher(ARM_ESTOP, EStop, block=True)
+
+    def run_for(seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            svc.step(time.time_ns())
+
+    run_for(0.3)
+    wait_until(lambda: bool(states), 5, "arm state")
+    pose = states[-1]
+    target = ArmTarget(seq=1, stamp_ns=time.time_ns(), left=pose.left.pose, right=pose.right.pose)
+    for i in range(30):
+        tgt_pub.put(target.model_copy(update={"seq": i + 1, "stamp_ns": time.time_ns()}))
+        run_for(0.01)
+    assert svc.loop.governor.status == "ok"
+    silent_from = time.monotonic()
+    while svc.loop.governor.status == "ok" and time.monotonic() - silent_from < 2:
+        svc.step(time.time_ns())
+    held_after = time.monotonic() - silent_from
+    assert svc.loop.governor.status == "watchdog"
+    assert held_after < 0.35, held_after  # 200 ms watchdog + one loop
+    q0 = np.asarray(svc.sim.read().q_rad) if svc.sim else None
+    run_for(0.5)
+    assert svc.sim is not None and q0 is not None
+    assert float(np.abs(np.asarray(svc.sim.read().q_rad) - q0).max()) < 0.01  # holds, no fall
+    estop_pub.put(EStop(stamp_ns=time.time_ns(), engaged=True, reason="test"))
+    wait_until(
+        lambda: (svc.step(time.time_ns()), svc.loop.governor.status == "estop")[1], 5, "estop"
+    )
+    tgt_pub.put(target.model_copy(update={"seq": 99, "stamp_ns": time.time_ns()}))
+    run_for(0.2)
+    assert svc.loop.governor.status == "estop"  # targets ignored while engaged
