@@ -156,22 +156,31 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 def cmd_sim(args: argparse.Namespace) -> int:
     from handover.tools import calibrate as cal
 
-    if args.what == "session":
-        from handover.sim.scenario import load_scenario
-        from handover.sim.sessions import simulate_tracking_session
+    if args.seconds <= 0 or args.points < 3 or args.noise < 0:
+        print("handover sim: need --seconds > 0, --points ≥ 3, --noise ≥ 0", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        if args.what == "session":
+            from handover.sim.scenario import load_scenario
+            from handover.sim.sessions import simulate_tracking_session
 
-        frames = simulate_tracking_session(load_scenario(args.scenario), args.seed, args.seconds)
-        n = cal.write_session_log(frames, Path(args.output))
-        print(
-            f"wrote {n} body frames ({args.seconds:g} s, sensors {', '.join(frames)}) "
-            f"to {args.output}"
-        )
-    else:
-        text = cal.simulate_hand_eye_points(
-            args.scenario, args.sensor, args.points, args.seed, args.noise
-        )
-        Path(args.output).write_text(text)
-        print(f"wrote {args.points} hand-eye points of sensor {args.sensor} to {args.output}")
+            frames = simulate_tracking_session(
+                load_scenario(args.scenario), args.seed, args.seconds
+            )
+            n = cal.write_session_log(frames, Path(args.output))
+            print(
+                f"wrote {n} body frames ({args.seconds:g} s, sensors {', '.join(frames)}) "
+                f"to {args.output}"
+            )
+        else:
+            text = cal.simulate_hand_eye_points(
+                args.scenario, args.sensor, args.points, args.seed, args.noise
+            )
+            Path(args.output).write_text(text)
+            print(f"wrote {args.points} hand-eye points of sensor {args.sensor} to {args.output}")
+    except (ValueError, OSError) as exc:
+        print(f"handover sim {args.what}: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     return 0
 
 
@@ -207,21 +216,21 @@ def register(add: Add) -> None:
         "what",
         choices=("session", "hand-eye-points"),
         help="session: both sensors tracking a freely moving person (MCAP); "
-        "hand-eye-points: 20 gripper positions seen by a sensor (CSV)",
+        "hand-eye-points: gripper positions seen by one sensor (CSV)",
     )
-    sp.add_argument("-o", "--output", required=True)
-    sp.add_argument("--scenario", default="default")
-    sp.add_argument("--seed", type=int, default=0)
+    sp.add_argument("-o", "--output", required=True, help="the .mcap (session) or .csv to write")
+    sp.add_argument("--scenario", default="default", help="scenario name or TOML file (default)")
+    sp.add_argument("--seed", type=int, default=0, help="random seed (0)")
     sp.add_argument(
-        "--seconds", type=float, default=120.0, help="session length (paper: two minutes)"
+        "--seconds", type=float, default=120.0, help="session: length in s (paper: two minutes)"
     )
-    sp.add_argument("--sensor", default="top")
-    sp.add_argument("--points", type=int, default=20)
+    sp.add_argument("--sensor", default="top", help="hand-eye-points: the observing sensor (top)")
+    sp.add_argument("--points", type=int, default=20, help="hand-eye-points: how many (20)")
     sp.add_argument(
         "--noise",
         type=float,
         default=0.005,
-        help="hand-eye: std of locating the gripper in the point cloud (m)",
+        help="hand-eye-points: std of locating the gripper in the point cloud, m (0.005)",
     )
 
     sp = add(

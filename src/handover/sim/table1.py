@@ -170,13 +170,6 @@ def run_table1(
         for r in range(reps)
         for m in methods
     ]
-    # interleave so that every worker gets a mix of cheap and expensive runs
-    index = {
-        (e, seed_for(seed, e, r), m): (m, e)
-        for e in experiments
-        for r in range(reps)
-        for m in methods
-    }
     cells = {(m, e): Cell(m, e, []) for m in methods for e in experiments}
     jobs = jobs or min(os.cpu_count() or 1, 8)
     t0 = time.monotonic()
@@ -196,7 +189,7 @@ def run_table1(
             for f in as_completed(futs):
                 t = futs[f]
                 r = f.result()
-                cells[index[(t[1], t[2], t[3])]].results.append(r)
+                cells[(t[3], t[1])].results.append(r)
                 sim_total += r.sim_time_s
                 done += 1
                 if progress:

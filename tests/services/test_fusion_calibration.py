@@ -1,0 +1,82 @@
+"""The fusion service's calibration: answered on query, reloaded when its file changes, a bad
+file rejected (and counted) while the one in use is kept."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from handover.keys import FUSION_CALIBRATION
+from handover.msgs import Calibration
+from handover.services.fusion import FusionService, FusionSettings
+from handover.sim.lockstep import build_sim_calibration
+from handover.sim.scenario import load_scenario
+from handover.sim.world import sim_stream
+from tests.helpers import BusFactory, wait_until
+
+
+def _calibration(cal_id: str, seed: int) -> Calibration:
+    cal = build_sim_calibration(load_scenario("default"), sim_stream(seed, "calibration"))
+    return cal.model_copy(update={"calibration_id": cal_id})
+
+
+def _write(path: Path, cal: Calibration, bump_s: float) -> None:
+    path.write_text(cal.model_dump_json())
+    st = path.stat()
+    # a distinct mtime even on filesystems with coarse timestamps
+    os.utime(path, (st.st_atime + bump_s, st.st_mtime + bump_s))
+
+
+def _query(bus_factory: BusFactory) -> list[str]:
+    return [c.calibration_id for c in bus_factory("asker").get(FUSION_CALIBRATION, Calibration)]
+
+
+def test_query_reload_and_reject(bus_factory: BusFactory, tmp_path: Path) -> None:
+    path = tmp_path / "calibration.json"
+    _write(path, _calibration("first", 1), 0)
+    svc = FusionService(
+        FusionSettings(name="fusion_cal", calibration_file=path, calibration_scenario=None),
+        bus_factory("fusion_cal"),
+    )
+    wait_until(lambda: _query(bus_factory) == ["first"], 5, "the first calibration on query")
+
+    second = _calibration("second", 2)
+    _write(path, second, 10)
+    svc._next_reload_check = 0.0  # the service checks once a second; do not wait for it
+    svc.step(0)
+    assert svc.bus.counters["calibration_reloads"] == 1
+    assert svc.engine.calibration.calibration_id == "second"
+    wait_until(lambda: _query(bus_factory) == ["second"], 5, "the reloaded calibration")
+
+    path.write_text('{"calibration_id": "broken"')  # half-written by a crashed editor
+    st = path.stat()
+    os.utime(path, (st.st_atime + 20, st.st_mtime + 20))
+    svc._next_reload_check = 0.0
+    svc.step(0)
+    assert svc.bus.counters["calibration_rejected"] == 1
+    assert svc.engine.calibration.calibration_id == "second"
+
+    missing_bottom = second.model_copy(update={"sensors": second.sensors[:1]})
+    _write(path, missing_bottom, 30)
+    svc._next_reload_check = 0.0
+    svc.step(0)
+    assert svc.bus.counters["calibration_rejected"] == 2, "a sensor without calibration"
+    assert svc.engine.calibration.calibration_id == "second"
+
+
+def test_missing_or_invalid_file_fails_at_start(bus_factory: BusFactory, tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="does not exist"):
+        FusionService(
+            FusionSettings(calibration_file=tmp_path / "nope.json", calibration_scenario=None),
+            bus_factory("f1"),
+        )
+    bad = tmp_path / "bad.json"
+    bad.write_text("{}")
+    with pytest.raises(ValueError, match="not a valid calibration"):
+        FusionService(
+            FusionSettings(calibration_file=bad, calibration_scenario=None), bus_factory("f2")
+        )
+    with pytest.raises(ValueError, match=r"calibration_file .* or calibration_scenario"):
+        FusionSettings(calibration_scenario=None)
