@@ -2,7 +2,7 @@
 # Install the handover services of ONE host of the cell (run it on each host, as root).
 #
 #   deploy/install.sh --host HOST [--tls DIR] [--sim] [--robot-pc-ip ADDR]
-#                     [--prefix DIR] [--destdir DIR] [--no-venv] [--no-enable]
+#                     [--prefix DIR] [--destdir DIR] [--extras LIST] [--no-venv] [--no-enable]
 #
 #   --host HOST        robot-pc | sensor-a | sensor-b | laptop
 #   --tls DIR          this host's certificates, as deploy/gen-certs.sh wrote them
@@ -13,6 +13,9 @@
 #   --prefix DIR       install prefix (default /opt/handover; the venv is DIR/venv)
 #   --destdir DIR      stage everything under DIR (packaging, tests): no user is created,
 #                      systemctl is not called, /etc/hosts is not touched
+#   --extras LIST      comma-separated pip extras of the project to install too:
+#                      k4abt (live Azure Kinects through pykinect_azure; the Sensor and Body
+#                      Tracking SDKs come from Microsoft's packages), test (the test suite)
 #   --no-venv          do not create or update the virtualenv (it must exist already)
 #   --no-enable        install the units but do not enable or start them
 #
@@ -26,16 +29,21 @@ set -euo pipefail
 here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
 src=$(cd "$here/.." && pwd)
 
-HOST="" TLS="" SIM=0 ROBOT_IP="" PREFIX=/opt/handover DESTDIR="" VENV=1 ENABLE=1
-usage() { sed -n '2,25p' "${BASH_SOURCE[0]}"; }
+HOST="" TLS="" SIM=0 ROBOT_IP="" PREFIX=/opt/handover DESTDIR="" VENV=1 ENABLE=1 EXTRAS=""
+usage() { sed -n '2,29p' "${BASH_SOURCE[0]}"; }
 while [[ $# -gt 0 ]]; do
   case "$1" in
+    --host|--tls|--robot-pc-ip|--prefix|--destdir|--extras)
+      if [[ $# -lt 2 || "$2" == --* ]]; then
+        echo "install: $1 needs a value" >&2; usage >&2; exit 2
+      fi ;;&
     --host) HOST=$2; shift 2 ;;
     --tls) TLS=$2; shift 2 ;;
     --sim) SIM=1; shift ;;
     --robot-pc-ip) ROBOT_IP=$2; shift 2 ;;
     --prefix) PREFIX=$2; shift 2 ;;
     --destdir) DESTDIR=$2; shift 2 ;;
+    --extras) EXTRAS=$2; shift 2 ;;
     --no-venv) VENV=0; shift ;;
     --no-enable) ENABLE=0; shift ;;
     -h|--help) usage; exit 0 ;;
@@ -51,6 +59,22 @@ case "$HOST" in
   laptop)   instances=(); units=() ;;
   *) echo "install: --host must be robot-pc, sensor-a, sensor-b or laptop" >&2; exit 2 ;;
 esac
+# The valid extras are the project's own ([project.optional-dependencies] in pyproject.toml).
+valid_extras=$(sed -n '/^\[project.optional-dependencies\]/,/^\[/{s/^\([a-z0-9_-]*\) *=.*/\1/p}' \
+  "$src/pyproject.toml" | paste -sd' ')
+if [[ -n "$EXTRAS" ]]; then
+  IFS=, read -ra wanted <<<"$EXTRAS"
+  for x in "${wanted[@]}"; do
+    if [[ ! " $valid_extras " == *" $x "* ]]; then
+      echo "install: unknown extra '$x' in --extras (valid: ${valid_extras// /, })" >&2
+      exit 2
+    fi
+  done
+fi
+if [[ -n "$EXTRAS" && $VENV -eq 0 ]]; then
+  echo "install: --extras installs into the virtualenv; it cannot go with --no-venv" >&2
+  exit 2
+fi
 if [[ -z "$DESTDIR" && $(id -u) -ne 0 ]]; then
   echo "install: run as root (or stage with --destdir)" >&2
   exit 1
@@ -75,10 +99,11 @@ if [[ $VENV -eq 1 ]]; then
   say "virtualenv $root$PREFIX/venv ← $src"
   python3 -m venv "$root$PREFIX/venv"
   "$root$PREFIX/venv/bin/pip" install --quiet --upgrade pip
-  "$root$PREFIX/venv/bin/pip" install --quiet "$src"
+  "$root$PREFIX/venv/bin/pip" install --quiet "$src${EXTRAS:+[$EXTRAS]}"
 fi
 install -d -m 0755 "$root$PREFIX/share/deploy"
-cp -r "$here/README.md" "$here/systemd" "$here/zenoh" "$here/env" "$root$PREFIX/share/deploy/"
+cp -r "$here/README.md" "$here/systemd" "$here/zenoh" "$here/env" "$here/sysctl" \
+  "$root$PREFIX/share/deploy/"
 
 # -- configuration -------------------------------------------------------------------------------
 install -d -m 0755 "$etc" "$etc/zenoh" "$etc/services"
@@ -119,17 +144,25 @@ if [[ -n "$ROBOT_IP" && -z "$DESTDIR" ]] && ! grep -qE "^[^#]*[[:space:]]robot-p
   echo "$ROBOT_IP robot-pc" >>/etc/hosts
 fi
 
+# -- kernel: detect a dead cell link in seconds (deploy/sysctl/90-handover.conf) -------------------
+if [[ "$HOST" != laptop ]]; then
+  install -d -m 0755 "$root/etc/sysctl.d"
+  install -m 0644 "$here/sysctl/90-handover.conf" "$root/etc/sysctl.d/90-handover.conf"
+  [[ -z "$DESTDIR" ]] && sysctl -q -p /etc/sysctl.d/90-handover.conf
+fi
+
 # -- units ---------------------------------------------------------------------------------------
-install -d -m 0755 "$unitdir"
-unit_files=(handover.target)
-[[ ${#instances[@]} -gt 0 ]] && unit_files+=(handover@.service)
+unit_files=()
+[[ ${#instances[@]} -gt 0 ]] && unit_files+=(handover.target handover@.service)
 unit_files+=("${units[@]}")
+[[ ${#unit_files[@]} -gt 0 ]] && install -d -m 0755 "$unitdir"
 for u in "${unit_files[@]}"; do
   sed "s#/opt/handover/venv/bin/handover#$bin#g; s#/opt/handover/share#$PREFIX/share#g" \
     "$here/systemd/$u" >"$unitdir/$u"
   chmod 0644 "$unitdir/$u"
 done
-enable=(handover.target "${units[@]}")
+enable=()
+[[ ${#unit_files[@]} -gt 0 ]] && enable+=(handover.target "${units[@]}")
 for i in "${instances[@]}"; do enable+=("handover@$i.service"); done
 
 if [[ "$HOST" == laptop ]]; then
@@ -146,10 +179,14 @@ fi
 
 if [[ -z "$DESTDIR" ]] && command -v systemctl >/dev/null && [[ -d /run/systemd/system ]]; then
   systemctl daemon-reload
-  if [[ $ENABLE -eq 1 && ${#enable[@]} -gt 1 ]]; then
+  if [[ $ENABLE -eq 1 && ${#enable[@]} -gt 0 ]]; then
     say "enabling and starting: ${enable[*]}"
     systemctl enable "${enable[@]}"
     systemctl restart handover.target "${enable[@]:1}"
   fi
 fi
-say "done: ${enable[*]:-nothing to run (use $PREFIX/bin/handover-monitor)}"
+if [[ ${#enable[@]} -gt 0 ]]; then
+  say "done: ${enable[*]}"
+else
+  say "done: no service on this host; watch the cell with $PREFIX/bin/handover-monitor"
+fi

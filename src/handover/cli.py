@@ -55,11 +55,13 @@ def cmd_router(args: argparse.Namespace) -> int:
     notifier = SystemdNotifier()
     session = open_session(s)
     try:
-        session.liveliness().declare_token("handover/alive/router")
+        # keep the token referenced: an undeclared (collected) token vanishes from the bus
+        token = session.liveliness().declare_token("handover/alive/router")
         log.info("zenoh router listening on %s", ", ".join(s.listen))
         notifier.ready("router listening on " + ", ".join(s.listen))
         while not stop.wait(0.5):
             notifier.watchdog(time.monotonic())
+        token.undeclare()
     finally:
         notifier.stopping()
         session.close()
@@ -96,6 +98,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_record(args: argparse.Namespace) -> int:
     from handover.logs.recorder import Recorder
     from handover.transport.bus import Bus
+    from handover.transport.runtime import SystemdNotifier
 
     _setup_logging(args.log_level)
     stop = _stop_event()
@@ -107,9 +110,14 @@ def cmd_record(args: argparse.Namespace) -> int:
         bus.declare_alive("recorder")
         rec = Recorder(bus, out, args.keyexpr, flush_interval_s=args.flush_interval)
         log.info("recording %s into %s", args.keyexpr, out)
+        notifier = SystemdNotifier()
+        notifier.ready(f"recording {args.keyexpr} into {out}")
         if args.duration:
             threading.Timer(args.duration, stop.set).start()
-        stats = rec.run(stop)
+        try:
+            stats = rec.run(stop, on_tick=notifier.watchdog)
+        finally:
+            notifier.stopping()
     print(json.dumps({"file": str(out), "written": stats.written, "dropped": stats.dropped}))
     return 0
 

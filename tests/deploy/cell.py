@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -27,7 +28,8 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+import tomllib
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -37,14 +39,19 @@ from handover.tools.procs import ManagedProcess
 from .netns import Lab
 
 __all__ = [
+    "DEPLOY",
     "HOST_OF",
+    "INSTALLED_BIN",
     "REPO",
     "Cell",
-    "Proc",
+    "NotifySocket",
     "ProbeLog",
+    "Proc",
     "Staged",
+    "apply_sysctl",
     "parse_env_file",
     "parse_unit",
+    "run_checked",
     "stage",
 ]
 
@@ -68,10 +75,11 @@ class Staged:
         """Absolute /etc/handover and /var/lib/handover paths → inside the host's temp root."""
         r = str(self.root(host))
         return text.replace("/etc/handover/", f"{r}/etc/handover/").replace(
-            "/var/lib/handover", f"{r}/var/lib/handover")
+            "/var/lib/handover", f"{r}/var/lib/handover"
+        )
 
 
-def _check(argv: Sequence[str]) -> str:
+def run_checked(argv: Sequence[str]) -> str:
     r = subprocess.run(list(argv), capture_output=True, text=True, timeout=120, check=False)
     if r.returncode != 0:
         raise RuntimeError(f"{' '.join(argv)} failed ({r.returncode}):\n{r.stdout}\n{r.stderr}")
@@ -81,11 +89,24 @@ def _check(argv: Sequence[str]) -> str:
 def stage(base: Path) -> Staged:
     """Certificates and one installed tree per host under ``base``."""
     pki = base / "pki"
-    _check(["bash", str(DEPLOY / "gen-certs.sh"), "-o", str(pki), "-d", "30"])
+    run_checked(["bash", str(DEPLOY / "gen-certs.sh"), "-o", str(pki), "-d", "30"])
     st = Staged(base, pki)
     for host in HOST_OF.values():
-        _check(["bash", str(DEPLOY / "install.sh"), "--host", host, "--sim", "--no-venv",
-                "--no-enable", "--destdir", str(st.root(host)), "--tls", str(pki / host)])
+        run_checked(
+            [
+                "bash",
+                str(DEPLOY / "install.sh"),
+                "--host",
+                host,
+                "--sim",
+                "--no-venv",
+                "--no-enable",
+                "--destdir",
+                str(st.root(host)),
+                "--tls",
+                str(pki / host),
+            ]
+        )
         for f in (st.root(host) / "etc/handover/zenoh").glob("*.json5"):
             f.write_text(st.map(host, f.read_text()))
     return st
@@ -224,13 +245,20 @@ class ProbeLog:
         self.refresh()
         return [e for e in self.events if e["k"] == kind and e["t"] >= after_ns]
 
-    def first(self, kind: str, pred: Callable[[dict[str, Any]], bool] = lambda e: True,
-              after_ns: int = 0) -> dict[str, Any] | None:
+    def first(
+        self, kind: str, pred: Callable[[dict[str, Any]], bool] = lambda e: True, after_ns: int = 0
+    ) -> dict[str, Any] | None:
         return next((e for e in self.of(kind, after_ns) if pred(e)), None)
 
-    def wait(self, kind: str, pred: Callable[[dict[str, Any]], bool] = lambda e: True,
-             after_ns: int = 0, timeout_s: float = 30.0, what: str = "",
-             alive: Callable[[], None] | None = None) -> dict[str, Any]:
+    def wait(
+        self,
+        kind: str,
+        pred: Callable[[dict[str, Any]], bool] = lambda e: True,
+        after_ns: int = 0,
+        timeout_s: float = 30.0,
+        what: str = "",
+        alive: Callable[[], None] | None = None,
+    ) -> dict[str, Any]:
         deadline = time.monotonic() + timeout_s
         ev = threading.Event()
         while True:
@@ -240,8 +268,7 @@ class ProbeLog:
             if alive is not None:
                 alive()
             if time.monotonic() > deadline:
-                raise AssertionError(f"timed out after {timeout_s} s waiting for "
-                                     f"{what or kind}")
+                raise AssertionError(f"timed out after {timeout_s} s waiting for {what or kind}")
             ev.wait(0.02)
 
 
@@ -280,9 +307,15 @@ class Cell:
     _n: int = 0
 
     # -- starting -----------------------------------------------------------------------------
-    def start_unit(self, host: str, unit: str, instance: str | None = None,
-                   extra: Sequence[str] = (), name: str | None = None,
-                   env_extra: dict[str, str] | None = None) -> Proc:
+    def start_unit(
+        self,
+        host: str,
+        unit: str,
+        instance: str | None = None,
+        extra: Sequence[str] = (),
+        name: str | None = None,
+        env_extra: dict[str, str] | None = None,
+    ) -> Proc:
         """Start what ``unit`` (an installed unit of ``host``) runs, as systemd would."""
         hname = HOST_OF[host]
         root = self.staged.root(hname)
@@ -309,11 +342,12 @@ class Cell:
         argv += list(extra)
         if env_extra:
             env.update(env_extra)
-        label = name or (instance if instance else unit.split(".")[0])
+        label = name or (instance if instance else unit.split(".", maxsplit=1)[0])
         return self._spawn(label, host, argv, env, u)
 
-    def start_tool(self, host: str, name: str, argv: Sequence[str],
-                   env_extra: dict[str, str] | None = None) -> Proc:
+    def start_tool(
+        self, host: str, name: str, argv: Sequence[str], env_extra: dict[str, str] | None = None
+    ) -> Proc:
         """Any command on ``host`` with that host's zenoh environment (host.env)."""
         hname = HOST_OF[host]
         env = parse_env_file(self.staged.root(hname) / "etc/handover/host.env")
@@ -321,19 +355,20 @@ class Cell:
         env.update(env_extra or {})
         return self._spawn(name, host, list(argv), env, {})
 
-    def _spawn(self, name: str, host: str, argv: list[str], env: dict[str, str],
-               unit: dict[str, list[str]]) -> Proc:
+    def _spawn(
+        self, name: str, host: str, argv: list[str], env: dict[str, str], unit: dict[str, list[str]]
+    ) -> Proc:
         if name in self.procs and self.procs[name].alive():
             raise RuntimeError(f"{name} is already running")
         if name in self.procs:
             self.retired.append(self.procs.pop(name))
         self._n += 1
         sock = NotifySocket(self._sockdir / f"{self._n}.sock")
-        env = dict(env)
+        # nothing from the test runner's environment may steer the services' zenoh settings
+        env = {**{k: "" for k in os.environ if k.startswith("HANDOVER_ZENOH_")}, **env}
         env["NOTIFY_SOCKET"] = str(sock.path)
         wd = unit.get("Service.WatchdogSec")
-        if wd:
-            env["WATCHDOG_USEC"] = str(int(float(wd[0].rstrip("s")) * 1_000_000))
+        env["WATCHDOG_USEC"] = str(int(float(wd[0].rstrip("s")) * 1_000_000)) if wd else ""
         env.setdefault("PYTHONUNBUFFERED", "1")
         ns = self.lab.hosts[host].netns
         log = self.logs / f"{name}.log"
@@ -372,17 +407,18 @@ class Cell:
             argv.append("--frames")
         self.start_tool(host, f"probe-{host}", argv)
         log = ProbeLog(out)
-        log.wait("open", timeout_s=30.0, what="the probe's session",
-                 alive=lambda: self.check_alive([f"probe-{host}"]))
+        log.wait(
+            "open",
+            timeout_s=30.0,
+            what="the probe's session",
+            alive=lambda: self.check_alive([f"probe-{host}"]),
+        )
         return log
 
     def pids(self) -> dict[str, int]:
         return {n: p.pid for n, p in self.procs.items()}
 
     # -- stopping -----------------------------------------------------------------------------
-    def stop(self, name: str) -> int | None:
-        return self.procs[name].proc.stop()
-
     def close(self) -> None:
         for p in reversed(list(self.procs.values()) + self.retired):
             try:
@@ -390,9 +426,6 @@ class Cell:
             finally:
                 p.notify.close()
         shutil.rmtree(self._sockdir, ignore_errors=True)
-
-    def __iter__(self) -> Iterator[Proc]:
-        return iter(self.procs.values())
 
 
 def host_files(lab: Lab) -> list[Path]:
@@ -408,18 +441,91 @@ def host_files(lab: Lab) -> list[Path]:
     return made
 
 
+def apply_sysctl(lab: Lab, staged: Staged) -> dict[str, list[str]]:
+    """What install.sh put in /etc/sysctl.d on each host, applied in that host's namespace."""
+    applied: dict[str, list[str]] = {}
+    for key, h in lab.hosts.items():
+        for f in sorted((staged.root(HOST_OF[key]) / "etc/sysctl.d").glob("*.conf")):
+            run_checked(lab.argv(key, ["sysctl", "-q", "-p", str(f)]))
+            applied.setdefault(h.netns, []).append(f.name)
+    return applied
+
+
 def remove_host_files(dirs: Sequence[Path]) -> None:
     for d in dirs:
         shutil.rmtree(d, ignore_errors=True)
-    with_env = Path("/etc/netns")
-    try:
-        with_env.rmdir()  # only if empty: others may use it
-    except OSError:
-        pass
+    with contextlib.suppress(OSError):
+        Path("/etc/netns").rmdir()  # only if empty: others may use it
 
 
-def environ_clean() -> None:
-    """Nothing from the caller's environment may steer the services' zenoh settings."""
-    for k in list(os.environ):
-        if k.startswith("HANDOVER_ZENOH_") or k in ("NOTIFY_SOCKET", "WATCHDOG_USEC"):
-            del os.environ[k]
+# -- the whole cell --------------------------------------------------------------------------
+#: what runs where: (lab host, instance) of handover@.service
+SERVICES: tuple[tuple[str, str], ...] = (
+    ("a", "kinect_top"),
+    ("b", "kinect_bottom"),
+    ("c", "fusion"),
+    ("c", "planner"),
+    ("c", "arm_ctrl"),
+    ("c", "world"),
+)
+SERVICE_NAMES = tuple(n for _, n in SERVICES)
+
+
+def start_cell(
+    cell: Cell,
+    *,
+    recorder: bool = False,
+    frames: bool = False,
+    sets: dict[str, list[str]] | None = None,
+) -> ProbeLog:
+    """Router, probe (on C), [recorder], then every service; returns once all are READY."""
+    cell.start_unit("c", "handover-router.service", name="router")
+    cell.wait_ready(["router"], 30.0)
+    probe = cell.probe("c", frames=frames)
+    names: list[str] = []
+    if recorder:
+        cell.start_unit("c", "handover-recorder.service", name="recorder")
+    for host, inst in SERVICES:
+        extra: list[str] = []
+        for s in (sets or {}).get(inst, []):
+            extra += ["--set", s]
+        cell.start_unit(host, "handover@.service", inst, extra=extra)
+        names.append(inst)
+    cell.wait_ready(names, 120.0)
+    return probe
+
+
+def workspace(staged: Staged) -> tuple[list[float], list[float]]:
+    """The arm controller's workspace box, from its installed settings."""
+    cfg = tomllib.loads(
+        (staged.root("robot-pc") / "etc/handover/services/arm_ctrl.toml").read_text()
+    )
+    s = cfg["safety"]
+    return list(s["workspace_min_in_robot_m"]), list(s["workspace_max_in_robot_m"])
+
+
+def excursion(
+    states: Sequence[dict[str, Any]], lo: Sequence[float], hi: Sequence[float]
+) -> dict[str, Any]:
+    """Envelope of both grippers over ``states`` and its smallest margin to the box (m)."""
+    pts = [p for s in states for p in (s["pl"], s["pr"])]
+    if not pts:
+        return {"n": 0}
+    mins = [min(p[i] for p in pts) for i in range(3)]
+    maxs = [max(p[i] for p in pts) for i in range(3)]
+    margin = min(min(mins[i] - lo[i], hi[i] - maxs[i]) for i in range(3))
+    p0 = states[0]["pl"], states[0]["pr"]
+    travel = max(
+        max(
+            sum((a - b) ** 2 for a, b in zip(s["pl"], p0[0], strict=True)) ** 0.5,
+            sum((a - b) ** 2 for a, b in zip(s["pr"], p0[1], strict=True)) ** 0.5,
+        )
+        for s in states
+    )
+    return {
+        "n": len(states),
+        "min_m": [round(v, 3) for v in mins],
+        "max_m": [round(v, 3) for v in maxs],
+        "margin_m": round(margin, 3),
+        "max_travel_m": round(travel, 3),
+    }

@@ -44,8 +44,10 @@ def netns_unavailable_reason() -> str | None:
         r = _run(["ip", "netns", "add", name], check=False)
         if r.returncode != 0:
             return f"`ip netns add` fails: {r.stderr.strip()}"
-        r = _run(["ip", "-n", name, "link", "add", "p0", "type", "veth", "peer", "name", "p1"],
-                 check=False)
+        r = _run(
+            ["ip", "-n", name, "link", "add", "p0", "type", "veth", "peer", "name", "p1"],
+            check=False,
+        )
         if r.returncode != 0:
             return f"cannot create veth pairs: {r.stderr.strip()}"
         r = _run(["ip", "-n", name, "link", "add", "br0", "type", "bridge"], check=False)
@@ -86,8 +88,23 @@ class Lab:
                 ns = f"{self.prefix}-{key}"
                 self._add_ns(ns)
                 port = f"p-{key}"
-                _run(["ip", "-n", sw, "link", "add", port, "type", "veth", "peer", "name", "eth0",
-                      "netns", ns])
+                _run(
+                    [
+                        "ip",
+                        "-n",
+                        sw,
+                        "link",
+                        "add",
+                        port,
+                        "type",
+                        "veth",
+                        "peer",
+                        "name",
+                        "eth0",
+                        "netns",
+                        ns,
+                    ]
+                )
                 _run(["ip", "-n", sw, "link", "set", port, "master", "br0"])
                 _run(["ip", "-n", sw, "link", "set", port, "up"])
                 ip = f"{SUBNET}.{octet}"

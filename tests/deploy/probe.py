@@ -65,36 +65,54 @@ def _xyz(p: Any) -> list[float]:
 def _describe(key: str, payload: bytes) -> tuple[str, dict[str, Any]] | None:
     if key == FUSED_HANDS:
         h = codec.decode(FusedHands, payload)
-        return "hands", {"host": h.host_time_ns, "ids": list(h.sensor_ids),
-                         "stale": [bool(s) for s in h.left.stale],
-                         "w": [round(float(w), 3) for w in h.left.weights],
-                         "valid": [h.left.valid, h.right.valid]}
+        return "hands", {
+            "host": h.host_time_ns,
+            "ids": list(h.sensor_ids),
+            "stale": [bool(s) for s in h.left.stale],
+            "w": [round(float(w), 3) for w in h.left.weights],
+            "valid": [h.left.valid, h.right.valid],
+        }
     if key == ARM_STATE:
         s = codec.decode(ArmState, payload)
-        return "state", {"status": s.status, "pl": _xyz(s.left.pose.position_in_robot_m),
-                         "pr": _xyz(s.right.pose.position_in_robot_m),
-                         "tl": _xyz(s.left.target.position_in_robot_m),
-                         "tr": _xyz(s.right.target.position_in_robot_m),
-                         "seq": s.seq}
+        return "state", {
+            "status": s.status,
+            "pl": _xyz(s.left.pose.position_in_robot_m),
+            "pr": _xyz(s.right.pose.position_in_robot_m),
+            "tl": _xyz(s.left.target.position_in_robot_m),
+            "tr": _xyz(s.right.target.position_in_robot_m),
+            "seq": s.seq,
+        }
     if key == ARM_TARGET:
         a = codec.decode(ArmTarget, payload)
-        return "target", {"seq": a.seq, "mode": a.mode, "l": _xyz(a.left.position_in_robot_m),
-                          "r": _xyz(a.right.position_in_robot_m)}
+        return "target", {
+            "seq": a.seq,
+            "mode": a.mode,
+            "l": _xyz(a.left.position_in_robot_m),
+            "r": _xyz(a.right.position_in_robot_m),
+        }
     if key.startswith("handover/sensors/"):
         f = codec.decode(BodyFrame, payload)
-        return "frame", {"key": key, "sensor": f.sensor_id, "seq": f.seq,
-                         "host": f.host_time_ns}
+        return "frame", {"key": key, "sensor": f.sensor_id, "seq": f.seq, "host": f.host_time_ns}
     if key == PLANNER_EVENTS:
         e = codec.decode(PlannerEvent, payload)
         return "event", {"from": e.from_state, "to": e.to_state, "reason": e.reason}
     if key == SIM_OUTCOME:
         o = codec.decode(SimOutcome, payload)
-        return "outcome", {"success": o.success, "reason": o.reason, "duration": o.duration_s,
-                           "detail": o.detail}
+        return "outcome", {
+            "success": o.success,
+            "reason": o.reason,
+            "duration": o.duration_s,
+            "detail": o.detail,
+        }
     if key.startswith("handover/health/"):
         h2 = codec.decode(Health, payload)
-        return "health", {"service": h2.service, "pid": h2.pid, "status": h2.status,
-                          "counters": dict(h2.counters), "detail": h2.detail}
+        return "health", {
+            "service": h2.service,
+            "pid": h2.pid,
+            "status": h2.status,
+            "counters": dict(h2.counters),
+            "detail": h2.detail,
+        }
     return None
 
 
@@ -130,8 +148,12 @@ def main(argv: list[str] | None = None) -> int:
             subs.append(session.declare_subscriber(k, on_sample))
 
         def on_alive(sample: zenoh.Sample) -> None:
-            sink.emit("alive", time.time_ns(), name=str(sample.key_expr).rsplit("/", 1)[-1],
-                      up=sample.kind == zenoh.SampleKind.PUT)
+            sink.emit(
+                "alive",
+                time.time_ns(),
+                name=str(sample.key_expr).rsplit("/", 1)[-1],
+                up=sample.kind == zenoh.SampleKind.PUT,
+            )
 
         subs.append(session.liveliness().declare_subscriber(ALIVE_ALL, on_alive, history=True))
         sink.emit("open", time.time_ns())

@@ -125,6 +125,7 @@ class Rig:
     targets: list[tuple[int, ArmTarget]] = field(default_factory=list)
     hands: FusedHands | None = None
     hands_recv: int | None = None
+    perception_up: bool = True
 
     def __post_init__(self) -> None:
         self.planner = HandoverPlanner(self.params)
@@ -142,7 +143,9 @@ class Rig:
     ) -> PlannerOutput:
         if hands is not None:
             self.hands, self.hands_recv = hands, self.t
-        out = self.planner.step(self.t, self.hands, self.hands_recv, arm, base)
+        out = self.planner.step(
+            self.t, self.hands, self.hands_recv, arm, base, perception_up=self.perception_up
+        )
         self.events.extend(out.events)
         if out.arm_target is not None:
             self.targets.append((self.t, out.arm_target))
@@ -623,6 +626,22 @@ def test_silent_hands_freeze_the_commanded_target() -> None:
     # the hands come back: the target moves again
     r.run(0.3, arm=arm_state())
     assert gp(r.targets[-1][1].left) != first
+
+
+def test_fusion_gone_freezes_the_target_on_the_next_tick() -> None:
+    r = rig(hands_timeout_s=0.25)
+    r.to_track()
+    r.run(0.2, arm=arm_state())
+    n = len(r.targets)
+    r.perception_up = False  # the fusion's liveliness token vanished
+    r.run(0.3, arm=arm_state())  # fused hands (last seen, still "fresh") keep coming in
+    frozen = [gp(a.left) for _, a in r.targets[n:]]
+    assert len(frozen) == 30 and all(p == frozen[0] for p in frozen)
+    assert frozen[0].distance_to_m(gp(r.targets[n - 1][1].left)) <= 0.25 * 0.01 + 1e-9
+    assert r.state == "return_to_base" and r.events[-1].reason == "fusion service gone"
+    r.perception_up = True
+    r.run(0.3, arm=arm_state())
+    assert r.state == "track" and gp(r.targets[-1][1].left) != frozen[0]
 
 
 def test_hands_stale_just_under_timeout_still_drive_the_target() -> None:

@@ -106,9 +106,12 @@ def test_router_command_serves_and_stops(tmp_path: Path) -> None:
     try:
         wait_for_port("127.0.0.1", port)
         with Bus(ZenohSettings(connect=(ep,)), "probe") as bus:
-            seen: set[str] = set()
-            bus.watch_alive(lambda n, up: seen.add(n) if up else None)
-            wait_until(lambda: "router" in seen, 10, "router liveliness")
+            seen: list[tuple[str, bool]] = []
+            bus.watch_alive(lambda n, up: seen.append((n, up)))
+            wait_until(lambda: ("router", True) in seen, 10, "router liveliness")
+            # the token stays for as long as the router runs (it once vanished at once)
+            assert "router" in bus.alive_services(2.0)
+            assert ("router", False) not in seen
         p.signal(signal.SIGINT)
         p.proc.wait(5)
     finally:

@@ -6,6 +6,7 @@ import logging
 import socket
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -65,10 +66,18 @@ class Recorder:
             self.stats.flushes += 1
         return len(batch)
 
-    def run(self, stop: threading.Event, poll_s: float = 0.02) -> RecorderStats:
+    def run(
+        self,
+        stop: threading.Event,
+        poll_s: float = 0.02,
+        on_tick: Callable[[float], None] | None = None,
+    ) -> RecorderStats:
+        """Drain until ``stop``; ``on_tick(monotonic_s)`` after every pass (a watchdog ping)."""
         while not stop.is_set():
             if self.drain() == 0:
                 stop.wait(poll_s)
+            if on_tick is not None:
+                on_tick(time.monotonic())
         self.close()
         return self.stats
 

@@ -161,6 +161,11 @@ class HandoverPlanner:
         self._hands_silent = False
         self.reason = ""
 
+    @property
+    def hands_silent(self) -> bool:
+        """Perception is down (fused hands timed out, or the fusion is gone): the arm holds."""
+        return self._hands_silent
+
     # -- transitions -------------------------------------------------------------------------
     def _go(self, now_ns: int, to: PlannerState, reason: str, events: list[PlannerEvent]) -> None:
         if to == self.state:
@@ -332,11 +337,22 @@ class HandoverPlanner:
         hands_recv_ns: int | None,
         arm: ArmState | None,
         base: BaseState | None,
+        *,
+        perception_up: bool = True,
     ) -> PlannerOutput:
+        """One planner tick.
+
+        ``perception_up=False`` says the fusion is known to be gone (its liveliness token
+        vanished): the hands are then treated as silent at once, without waiting for
+        ``hands_timeout_s``, so the arm freezes within one tick of the loss being seen.
+        """
         ev: list[PlannerEvent] = []
         base_cmd: BaseCommand | None = None
-        raw_ok, why = self._trackable(now_ns, hands, hands_recv_ns)
-        self._hands_silent = (
+        if perception_up:
+            raw_ok, why = self._trackable(now_ns, hands, hands_recv_ns)
+        else:
+            raw_ok, why = False, "fusion service gone"
+        self._hands_silent = not perception_up or (
             hands_recv_ns is not None and now_ns - hands_recv_ns > self.p.hands_timeout_s * 1e9
         )
         if raw_ok:

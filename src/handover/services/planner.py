@@ -43,6 +43,10 @@ class PlannerSettings(ServiceSettings):
     status_hz: float = Field(default=10.0, gt=0.0)
     #: Inputs older than this (receive clock) are ignored: a silent arm controller or base.
     input_timeout_s: float = Field(default=0.5, gt=0.0)
+    #: Liveliness name of the fusion service: when its token goes (the process died, or its
+    #: host or the router is unreachable) the arm freezes at once instead of after
+    #: ``planner.hands_timeout_s``. Empty: rely on the timeout alone.
+    fusion_service: str = "fusion"
     planner: PlannerParams = Field(default_factory=PlannerParams)
 
 
@@ -65,6 +69,20 @@ class PlannerService:
         self._base: Received[BaseState] | None = None
         self._next_status_ns = 0
         self._last_state = self.core.state
+        # Written from zenoh's liveliness callback, read by the loop: a plain bool is enough.
+        self._fusion_up = True
+        if settings.fusion_service:
+            self._fusion_up = False  # until its token is seen (history=True replays it)
+            bus.watch_alive(self._on_alive)
+
+    def _on_alive(self, name: str, up: bool) -> None:
+        if name == self.settings.fusion_service and up != self._fusion_up:
+            self._fusion_up = up
+            log.log(
+                logging.INFO if up else logging.WARNING,
+                "planner: fusion service %s",
+                "is back" if up else "gone: holding the arm",
+            )
 
     def _fresh(self, r: Received[ArmState] | Received[BaseState] | None, now_ns: int):  # type: ignore[no-untyped-def]
         if r is None or now_ns - r.recv_ns > self.settings.input_timeout_s * 1e9:
@@ -82,6 +100,7 @@ class PlannerService:
             h.recv_ns if h else None,
             self._fresh(self._arm, now_ns),
             self._fresh(self._base, now_ns),
+            perception_up=self._fusion_up,
         )
         if out.arm_target is not None:
             self.target_pub.put(out.arm_target)
@@ -96,9 +115,13 @@ class PlannerService:
 
     def health(self) -> tuple[str, str, dict[str, float]]:
         status = "ok" if self.core.state != "aborted" else "error"
+        detail = f"state {self.core.state}"
+        if not self._fusion_up:
+            status = "degraded" if status == "ok" else status
+            detail += f"; fusion service {self.settings.fusion_service!r} not alive: holding"
         return (
             status,
-            f"state {self.core.state}",
+            detail,
             {"delivery_error_m": min(self.core.delivery_error_m, 1e9)},
         )
 
