@@ -6,13 +6,14 @@ from __future__ import annotations
 import json
 import re
 import subprocess
+import tomllib
 from pathlib import Path
 from typing import Any
 
 import pytest
 import zenoh
 
-from .cell import DEPLOY, HOST_OF, Staged, parse_env_file, run_checked
+from .cell import DEPLOY, HOST_OF, REPO, Staged, parse_env_file, run_checked
 
 HOSTS = tuple(HOST_OF.values())
 CLIENT_CONFIGS = {h: DEPLOY / "zenoh" / f"{h}.json5" for h in HOSTS}
@@ -227,3 +228,35 @@ def test_install_real_hardware(tmp_path: Path) -> None:
 @pytest.mark.parametrize("script", ["install.sh", "gen-certs.sh"])
 def test_scripts_parse(script: str) -> None:
     run_checked(["bash", "-n", str(DEPLOY / script)])
+
+
+def _install(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        ["bash", str(DEPLOY / "install.sh"), *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+
+
+def test_install_extras_are_checked_against_the_project(tmp_path: Path) -> None:
+    extras = tomllib.loads((REPO / "pyproject.toml").read_text())["project"][
+        "optional-dependencies"
+    ]
+    bad = _install("--host", "sensor-a", "--destdir", str(tmp_path), "--extras", "k4abt,kinect")
+    assert bad.returncode == 2
+    assert "unknown extra 'kinect'" in bad.stderr
+    for name in extras:  # the message lists every valid extra
+        assert name in bad.stderr
+    assert not (tmp_path / "etc").exists(), "a refused install must not write anything"
+    clash = _install(
+        "--host", "sensor-a", "--destdir", str(tmp_path), "--extras", "k4abt", "--no-venv"
+    )
+    assert clash.returncode == 2 and "--no-venv" in clash.stderr
+    missing = _install("--host", "sensor-a", "--extras")
+    assert missing.returncode == 2 and "--extras needs a value" in missing.stderr
+    helptext = _install("--help")
+    assert helptext.returncode == 0 and "--extras LIST" in helptext.stdout
+    for name in extras:
+        assert name in helptext.stdout

@@ -12,6 +12,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +21,7 @@ import zenoh
 
 from handover.logs.mcap_io import ReadReport, iter_log
 from handover.logs.replay import replay
+from handover.sim.scenario import load_scenario
 from handover.tools.procs import ManagedProcess
 from handover.transport.bus import Bus
 from handover.transport.zenoh_config import ZenohSettings
@@ -201,8 +203,30 @@ def _hold_start(targets: list[dict[str, Any]], until_ns: int, tol_m: float = 1e-
     return int(start["t"]) if start is not None else None
 
 
-def test_fusion_killed(cell: Cell, staged: Staged, figures: dict[str, object]) -> None:
-    probe = start_cell(cell)
+def _patient_scenario(tmp_path: Path, extra_s: float) -> Path:
+    """The default scene with the judge's time limit extended by ``extra_s``.
+
+    The limit models how long a receiver holds out their arms; a test that stalls the cell on
+    purpose (the fusion's RestartSec plus its Python start-up, several seconds on a loaded
+    2-core machine) must not turn that outage into a timeout of the simulated person.
+    """
+    text = (resources.files("handover.scenarios") / "default.toml").read_text()
+    limit = load_scenario("default").judge.time_limit_s
+    patched, n = re.subn(
+        r"(?m)^time_limit_s\s*=\s*[0-9.]+", f"time_limit_s = {limit + extra_s}", text
+    )
+    assert n == 1, "default.toml has no judge time_limit_s line"
+    path = tmp_path / "patient.toml"
+    path.write_text(patched)
+    assert load_scenario(path).judge.time_limit_s == limit + extra_s
+    return path
+
+
+def test_fusion_killed(
+    cell: Cell, staged: Staged, tmp_path: Path, figures: dict[str, object]
+) -> None:
+    scenario = _patient_scenario(tmp_path, extra_s=30.0)
+    probe = start_cell(cell, sets={"world": [f"scenario={scenario}"]})
     others = {n: cell.procs[n].pid for n in SERVICE_NAMES if n != "fusion"}
     others["router"] = cell.procs["router"].pid
     t_track = _entered(probe, "track", cell)
@@ -259,13 +283,7 @@ def test_fusion_killed(cell: Cell, staged: Staged, figures: dict[str, object]) -
         outcome=out["reason"],
         duration_s=out["duration"],
     )
-    if not out["success"]:
-        # The handover resumed (asserted above) but the simulated receiver was not reached in
-        # the judge's time: the perception-limited failure mode of a top-only view (SPEC
-        # Table I), not a deployment fault. Anything else is a real failure.
-        retracked = probe.first("event", lambda e: e["to"] == "track", after_ns=ready)
-        assert out["reason"] == "timeout_not_converged" and retracked, out
-        pytest.xfail(f"resumed after the fusion restart but did not converge in time: {out}")
+    assert out["success"], f"the handover did not complete after the fusion restart: {out}"
 
 
 def _target_at(probe: ProbeLog, t_ns: int) -> list[float]:
