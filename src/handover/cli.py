@@ -55,7 +55,7 @@ def cmd_router(args: argparse.Namespace) -> int:
     notifier = SystemdNotifier()
     session = open_session(s)
     try:
-        # keep the token referenced: an undeclared (collected) token vanishes from the bus
+        # hold a reference: zenoh undeclares a token whose Python object is collected
         token = session.liveliness().declare_token("handover/alive/router")
         log.info("zenoh router listening on %s", ", ".join(s.listen))
         notifier.ready("router listening on " + ", ".join(s.listen))
