@@ -7,6 +7,7 @@ router's access control, exactly as deployed (deploy/zenoh/*.json5).
 from __future__ import annotations
 
 import json
+import math
 import re
 import sys
 import threading
@@ -241,29 +242,45 @@ def test_fusion_killed(
         timeout_s=5.0,
         what="fusion's liveliness token gone",
     )
-    # the arm holds: targets freeze (planner) and the measured grippers stop
+    # the arm holds: targets freeze (planner) ...
     observe_until = t_kill + 1_500_000_000
     probe.wait("state", after_ns=observe_until, timeout_s=5.0)
     hold_ns = _hold_start(probe.of("target", t_kill), observe_until)
     assert hold_ns is not None, "the arm target never froze after the fusion died"
     hold_ms = (hold_ns - t_kill) / 1e6
-    still = [s for s in probe.of("state", hold_ns + 300_000_000) if s["t"] <= observe_until]
-    drift = excursion(still, [-9.0] * 3, [9.0] * 3)["max_travel_m"] if still else 0.0
     # The planner freezes the target once the fusion's liveliness token goes (at the latest
     # once fused hands are silent for hands_timeout_s); the arm controller then servos to that
     # constant target (its own 200 ms watchdog is for a silent planner, which this is not).
     assert hold_ms <= 200.0, f"arm held {hold_ms:.0f} ms after the kill"
-    assert drift <= 0.01, f"grippers moved {drift * 100:.1f} cm while holding"
-
+    held = _target_at(probe, hold_ns)
+    # ... and the arm goes no further: the grippers close in on the held target (the
+    # controller's setpoint is rate-limited and, on a loaded 2-core machine, behind the
+    # planner), never wander further from it than they were, settle on it and stay there.
+    settled = probe.wait(
+        "state",
+        lambda e: _from_held(e, held, "p") <= 0.01,
+        after_ns=hold_ns,
+        timeout_s=5.0,
+        what="the grippers settling on the held target",
+    )
+    on_the_way = [e for e in probe.of("state", hold_ns) if e["t"] <= settled["t"]]
+    start_m = _from_held(on_the_way[0], held, "p")
+    worst_m = max(_from_held(e, held, "p") for e in on_the_way)
+    assert worst_m <= start_m + 0.01, (
+        f"the grippers moved away from the held target: {start_m:.3f} m → {worst_m:.3f} m"
+    )
     # systemd restarts it after RestartSec=
     unit = parse_unit(staged.root("robot-pc") / "etc/systemd/system/handover@.service")
     threading.Event().wait(
         max(0.0, t_kill / 1e9 + float(unit["Service.RestartSec"][0]) - time.time())
     )
     t_restart = time.time_ns()
+    still = [e for e in probe.of("state", settled["t"]) if e["t"] <= t_restart]
+    drift = max((_from_held(e, held, "p") for e in still), default=0.0)
+    # 2 cm: the servo (2 Hz, ζ = 0.7) overshoots a step of up to ~10 cm by a few mm per arm
+    assert drift <= 0.02, f"grippers strayed {drift * 100:.1f} cm from the held target"
     cell.start_unit("c", "handover@.service", "fusion")
     ready = cell.wait_ready(["fusion"], 60.0)["fusion"]
-    held = _target_at(probe, hold_ns)
     resumed = probe.wait(
         "target",
         lambda e: max(abs(a - b) for a, b in zip(e["l"] + e["r"], held, strict=True)) > 1e-3,
@@ -277,13 +294,23 @@ def test_fusion_killed(
     figures.update(
         token_gone_ms=round((gone["t"] - t_kill) / 1e6, 1),
         hold_ms=round(hold_ms, 1),
-        drift_while_held_m=drift,
+        settle_after_hold_s=round((settled["t"] - hold_ns) / 1e9, 2),
+        drift_while_held_m=round(drift, 4),
         fusion_restart_to_ready_s=round((ready - t_restart) / 1e9, 2),
         resume_after_ready_s=round((resumed["t"] - ready) / 1e9, 2),
         outcome=out["reason"],
         duration_s=out["duration"],
     )
     assert out["success"], f"the handover did not complete after the fusion restart: {out}"
+
+
+def _from_held(state: dict[str, Any], held: list[float], what: str) -> float:
+    """Largest distance (m) of either gripper (``what`` "p") or either setpoint ("t") of an
+    arm state from the held target (``_target_at``: left xyz then right xyz)."""
+    return max(
+        math.dist(state[what + "l"], held[:3]),
+        math.dist(state[what + "r"], held[3:]),
+    )
 
 
 def _target_at(probe: ProbeLog, t_ns: int) -> list[float]:

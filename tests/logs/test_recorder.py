@@ -51,17 +51,22 @@ def test_record_replay_round_trip_is_byte_identical_with_timing(
     th = threading.Thread(target=rec.run, args=(stop,))
     th.start()
     pub = producer.publisher(TOP, BodyFrame, block=True)
-    probes = [0]
 
     def probe() -> bool:
+        # One probe in flight at a time: a probe sent before the subscription reached the
+        # router is lost, one sent after arrives within milliseconds, so once one has arrived
+        # no other is still on its way and the count below is exact.
         pub.put(make_frame(10_000))
-        probes[0] += 1
+        deadline = time.monotonic() + 1.0
+        while rec.stats.received == 0 and time.monotonic() < deadline:
+            threading.Event().wait(0.005)
         return rec.stats.received > 0
 
     wait_until(probe, what="recorder linked")
+    base = rec.stats.received
     rng = np.random.default_rng(1)
     sent = _publish_paced(pub, 60, 0.02, rng.uniform(0, 0.02, 60))
-    wait_until(lambda: rec.stats.received >= len(sent) + probes[0], what="recorder got everything")
+    wait_until(lambda: rec.stats.received >= base + len(sent), what="recorder got everything")
     stop.set()
     th.join(10)
     report = ReadReport()
