@@ -14,6 +14,13 @@ from handover.transport.bus import Bus, open_session
 from handover.transport.zenoh_config import ZenohSettings
 
 
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Run the multi-host tests last: they load both cores with a dozen processes, and the
+    kernel tears their network namespaces down in the background afterwards; the timing-
+    sensitive tests elsewhere should not run in that wake."""
+    items.sort(key=lambda item: item.get_closest_marker("netns") is not None)
+
+
 @pytest.fixture(scope="session")
 def router_endpoint() -> Iterator[str]:
     """An in-process zenoh router on a free loopback port, for the whole test session."""
