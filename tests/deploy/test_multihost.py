@@ -160,7 +160,7 @@ def test_sensor_cable_cut(cell: Cell, staged: Staged, figures: dict[str, object]
     # keep the cable out until the router has given B up (lease), then plug it back
     gone = probe.wait(
         "alive",
-        lambda e: e["name"] == "kinect_bottom" and not e["up"],
+        _is_down("kinect_bottom"),
         after_ns=t_cut,
         timeout_s=15.0,
         what="router dropping B",
@@ -237,7 +237,7 @@ def test_fusion_killed(
     cell.procs["fusion"].proc.kill9()
     gone = probe.wait(
         "alive",
-        lambda e: e["name"] == "fusion" and not e["up"],
+        _is_down("fusion"),
         after_ns=t_kill,
         timeout_s=5.0,
         what="fusion's liveliness token gone",
@@ -320,6 +320,10 @@ def _target_at(probe: ProbeLog, t_ns: int) -> list[float]:
 
 def _is_up(name: str) -> Callable[[dict[str, Any]], bool]:
     return lambda e: bool(e["name"] == name and e["up"])
+
+
+def _is_down(name: str) -> Callable[[dict[str, Any]], bool]:
+    return lambda e: bool(e["name"] == name and not e["up"])
 
 
 # -- router killed --------------------------------------------------------------------------------

@@ -169,53 +169,18 @@ def _check_protocol(p: ManagedProcess, notify: NotifySocket) -> None:
     assert notify.first("STOPPING=1") is not None
 
 
-def test_router_speaks_sd_notify(notify: NotifySocket, tmp_path: Path) -> None:
-    port = free_port()
-    p = _supervised(
-        [sys.executable, "-m", "handover", "router", "-l", f"tcp/127.0.0.1:{port}"],
-        notify,
-        tmp_path / "router.log",
-    )
-    try:
-        _check_protocol(p, notify)
-    finally:
-        p.stop()
-
-
-def test_service_speaks_sd_notify(
-    notify: NotifySocket, router_endpoint: str, tmp_path: Path
+@pytest.mark.parametrize("command", ["router", "service", "recorder"])
+def test_speaks_sd_notify(
+    command: str, notify: NotifySocket, router_endpoint: str, tmp_path: Path
 ) -> None:
-    p = _supervised(
-        [sys.executable, "-m", "handover", "run", "planner", "-e", router_endpoint],
-        notify,
-        tmp_path / "planner.log",
-    )
+    """What each kind of unit runs says READY, pings its watchdog, and STOPPING on SIGTERM."""
+    args = {
+        "router": ["router", "-l", f"tcp/127.0.0.1:{free_port()}"],
+        "service": ["run", "planner", "-e", router_endpoint],
+        "recorder": ["record", "-e", router_endpoint, "-o", str(tmp_path / "x.mcap")],
+    }[command]
+    p = _supervised([sys.executable, "-m", "handover", *args], notify, tmp_path / f"{command}.log")
     try:
-        _check_protocol(p, notify)
-    finally:
-        p.stop()
-
-
-def test_recorder_speaks_sd_notify(
-    notify: NotifySocket, router_endpoint: str, tmp_path: Path
-) -> None:
-    p = _supervised(
-        [
-            sys.executable,
-            "-m",
-            "handover",
-            "record",
-            "-e",
-            router_endpoint,
-            "-o",
-            str(tmp_path / "x.mcap"),
-        ],
-        notify,
-        tmp_path / "recorder.log",
-    )
-    try:
-        wait_until(lambda: notify.first("READY=1") is not None or not p.alive(), 5.0, "READY=1")
-        assert notify.first("READY=1") is not None
         _check_protocol(p, notify)
     finally:
         p.stop()
