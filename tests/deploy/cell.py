@@ -473,10 +473,6 @@ SERVICES: tuple[tuple[str, str], ...] = (
 SERVICE_NAMES = tuple(n for _, n in SERVICES)
 
 
-#: What every cell's fusion is started with (see :func:`start_cell`).
-CELL_FUSION_SETS = ["fusion.drift.enabled=false"]
-
-
 def start_cell(
     cell: Cell,
     *,
@@ -490,13 +486,8 @@ def start_cell(
     ``scenario``: the scenario file every simulated part uses (world, sensors, fusion's and the
     arm's simulated adapters, the planner's box).
 
-    The fusion runs without its drift test (``CELL_FUSION_SETS``): these tests are about the
-    cell's faults, and in this cell the test flags the bottom sensor in most runs, 5-13 s
-    in, at 3-9° and 6-17 mm, with no sensor moved (not in the lockstep or in offline sessions
-    of either tracker model: the cause is not found, see docs/drift.md). A flag holds delivery
-    under the shipped ``propose`` mode, which turned a fault test into a timeout."""
-    sets = {k: list(v) for k, v in (sets or {}).items()}
-    sets["fusion"] = [*CELL_FUSION_SETS, *sets.get("fusion", [])]
+    The fusion runs as installed, drift test included (until stop 18 it ran with the test off:
+    it flagged the spec-sheet tracker model's own noise, see docs/drift.md)."""
     if scenario is not None:
         keys = {
             "world": "scenario",

@@ -112,6 +112,7 @@ def _describe(key: str, payload: bytes) -> tuple[str, dict[str, Any]] | None:
             "pid": h2.pid,
             "status": h2.status,
             "counters": dict(h2.counters),
+            "gauges": dict(h2.gauges),
             "detail": h2.detail,
         }
     return None

@@ -22,6 +22,7 @@ import zenoh
 
 from handover.logs.mcap_io import ReadReport, iter_log
 from handover.logs.replay import replay
+from handover.perception.drift import DriftParams
 from handover.sim.scenario import load_scenario
 from handover.tools.procs import ManagedProcess
 from handover.transport.bus import Bus
@@ -88,6 +89,24 @@ def _health(probe: ProbeLog, service: str, after_ns: int, cell: Cell) -> dict[st
     )
 
 
+#: The drift test decides nothing on fewer frames in its window (DriftParams.min_window_frames).
+MIN_WINDOW_FRAMES = DriftParams().min_window_frames
+
+
+def _drift_seen(probe: ProbeLog) -> dict[str, Any]:
+    """What the fusion's health said of the bottom sensor's drift test over the run."""
+    fh = [h for h in probe.of("health") if h["service"] == "fusion"]
+    assert fh, "no health from the fusion"
+    return {
+        "healths": len(fh),
+        "flags": max(h["counters"].get("drift_flagged", 0) for h in fh),
+        "max_flag": max(h["gauges"].get("drift_bottom_flag", 0.0) for h in fh),
+        "max_frames": max(h["gauges"].get("drift_bottom_frames", 0.0) for h in fh),
+        "max_stat": max(h["gauges"].get("drift_bottom_stat", 0.0) for h in fh),
+        "threshold": max(h["gauges"].get("drift_bottom_threshold", 0.0) for h in fh),
+    }
+
+
 # -- the nominal run ---------------------------------------------------------------------------
 def test_handover_across_hosts(
     cell: Cell, staged: Staged, tmp_path: Path, figures: dict[str, object]
@@ -119,6 +138,10 @@ def test_handover_across_hosts(
     hands = probe.of("hands")
     assert hands and all(h["ids"] == ["top", "bottom"] for h in hands)
     ex = _assert_in_workspace(probe.of("state"), staged)
+    drift = _drift_seen(probe)
+    # nothing was moved: the drift test ran (full windows) and never flagged
+    assert drift["max_frames"] >= MIN_WINDOW_FRAMES, f"the drift test never had a window: {drift}"
+    assert drift["flags"] == 0 and drift["max_flag"] == 0.0, f"a false drift flag: {drift}"
     # systemd's view: every service said READY=1, then pinged its watchdog
     for n in (*SERVICE_NAMES, "router"):
         assert cell.procs[n].notify.count("WATCHDOG=1") >= 1, f"{n} never pinged its watchdog"
@@ -127,6 +150,7 @@ def test_handover_across_hosts(
         duration_s=round(out["duration"], 2),
         gripper=out["detail"],
         excursion=ex,
+        drift=drift,
         wall_to_verdict_s=round((out["t"] - t0) / 1e9, 1),
     )
 

@@ -61,6 +61,11 @@ def main() -> None:
         default=0.0,
         help="the bottom sensor's host clock runs fast by this much (ppm) the whole session",
     )
+    ap.add_argument(
+        "--scenario",
+        default="default",
+        help='scenario name or TOML file (e.g. one with sensor_model = "prior")',
+    )
     ap.add_argument("--verbose", action="store_true", help="print every calibration event")
     args = ap.parse_args()
     total_quiet_s = 0.0
@@ -68,7 +73,7 @@ def main() -> None:
     clears: list[float] = []
     false_alarms = 0
     for seed in (int(s) for s in args.seeds.split(",")):
-        sc = load_scenario("default")
+        sc = load_scenario(args.scenario)
         dur = args.minutes * 60.0
         knocks = (
             []
@@ -114,7 +119,7 @@ def main() -> None:
                     f"seed {seed}: {e.t_ns / 1e9 - rows[0][0] / 1e9:7.1f} s {e.kind}: {e.message}"
                 )
         t0 = rows[0][0] / 1e9  # host clock ≈ session time (offsets are ms)
-        quiet_from = 0.0
+        quiet_from: float = 0.0
         for i, kt in enumerate(knocks):
             flags = [t - t0 for t, k in events if k == "flagged" and kt <= t - t0 < kt + args.grace]
             cl = [t - t0 for t, k in events if k == "cleared" and t - t0 >= kt]
@@ -132,8 +137,8 @@ def main() -> None:
             total_quiet_s += max(kt - quiet_from, 0.0)
             quiet_from = (kt + c + 2.0) if c is not None else dur
         total_quiet_s += max(dur - quiet_from, 0.0)
-        for t, k in events:
-            ts = t - t0
+        for te, k in events:
+            ts = te - t0
             if k == "flagged" and not any(kt <= ts < kt + args.grace for kt in knocks):
                 false_alarms += 1
                 print(f"seed {seed}: FALSE ALARM at {ts:.1f} s")
