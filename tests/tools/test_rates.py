@@ -34,14 +34,18 @@ DEFAULT_MARGIN = (0.85, 1.15)
 
 #: The service whose loop publishes the key. A loop that cannot keep its rate (it reports
 #: ``loop_ticks`` and ``loop_overruns`` in its health) publishes at most once a step: the
-#: lower bound is then taken from the rate the loop achieved, so the test checks the code's
-#: schedule, and prints what the machine allowed. A loop that is saturated (its mean rate
-#: below SATURATED of the rate its settings ask for: the machine, not the schedule, set its
-#: pace) steps unevenly, and a sub-rate loses the periods of its stalls longer than
-#: ``Periodic``'s catch-up: its floor is LOOP_MARGIN of the key's rate (arm/state measured at
-#: 80 Hz of 100 with arm_ctrl stepping at 137 Hz of its 1000 in CI, at 78 Hz with it at 229 Hz
-#: in a busy suite run). A schedule that loses phase (``next = now + period``) still fails
-#: that: on such a loop it falls to half the rate or below.
+#: lower bound is then taken from the rate the loop achieved, and the test prints what the
+#: machine allowed. A loop that is saturated (its mean rate below SATURATED of the rate its
+#: settings ask for: the machine, not the schedule, set its pace) steps unevenly: its steps
+#: come in bursts between stalls, so even a loop faster than the key on average is slower
+#: than it for much of the run, and a sub-rate loses every period of those spells and of its
+#: stalls past ``Periodic``'s catch-up. Its floor is SATURATED_MARGIN of the slower of the key
+#: and the loop. Measured on arm/state (100 Hz) in busy runs: 80 Hz with arm_ctrl at 137 Hz of
+#: its 1000, 78 Hz at 229 Hz, 69.6 Hz at 116 Hz (69 % of its steps overran; gaps between
+#: states median 12.7 ms, p95 29.6 ms). On such a loop the rate cannot tell a schedule that
+#: keeps its phase from one that loses it; that is what the ``Periodic`` tests in
+#: tests/transport/test_runtime.py check (a jittery loop keeps the average), and what this
+#: test checks whenever the loop keeps up.
 LOOP_OF = {
     "handover/arm/state": "arm_ctrl",
     "handover/sim/world": "world",
@@ -57,6 +61,8 @@ LOOP_OF = {
 LOOP_MARGIN = 0.7
 #: A loop whose mean rate is below this share of its settings' ``rate_hz`` is saturated.
 SATURATED = 0.9
+#: A saturated loop's sub-rates are allowed down to this share of min(key rate, loop rate).
+SATURATED_MARGIN = 0.5
 
 
 def _concrete(pattern: str) -> str:
@@ -138,8 +144,8 @@ def test_every_key_publishes_at_the_rate_of_the_table(up_log: Path) -> None:
                 service = LOOP_OF[info.pattern].format(sensor_id=sid)
                 if loop_hz < info.rate_hz:
                     floor = min(floor, LOOP_MARGIN * loop_hz)
-                elif loop_hz < SATURATED * _asked_hz(service):
-                    floor = min(floor, LOOP_MARGIN * info.rate_hz)
+                if loop_hz < SATURATED * _asked_hz(service):
+                    floor = min(floor, SATURATED_MARGIN * min(info.rate_hz, loop_hz))
             if not floor <= hz <= hi * info.rate_hz:
                 failures.append(
                     f"{k}: {hz:.1f} Hz against {info.rate_hz:g} ({info.rate}), allowed "
