@@ -101,14 +101,13 @@ class DriftParams(BaseModel):
     max_pair_gap_ms: float = Field(default=50.0, gt=0.0)
     # -- priors: the fitted sensor model (torso wander 4.7 mm per sensor and axis, τ 0.5 s:
     # √2 · 4.7 ≈ 7 mm between two sensors) and the real synchronised pairs (andyj1 h04-28:
-    # residuals of one frame correlated 0.6 between torso joints). Without a measured model
-    # the joints' constant offsets are not subtracted, so the bias allowance is the spec's
-    # systematic error of two sensors (< 11 mm + 0.1 % of 3.86 m each: √(2 (11²/9 + 3.9²/3))
-    # ≈ 6 mm per axis); the real pairs' torso offsets after calibration are 4-19 mm (3-D).
+    # residuals of one frame correlated 0.6 between torso joints). The 3 mm bias allowance is
+    # the fitted model's; sensors with larger unmeasured offsets (the spec sheet allows 11 mm
+    # per joint) exceed it: their calibration needs a measured ResidualModel (docs/drift.md).
     residual_sigma_m: float = Field(default=0.007, gt=0.0, le=1.0)
     joint_correlation: float = Field(default=0.6, ge=0.0, lt=1.0)
     correlation_time_s: float = Field(default=0.5, gt=0.0, le=60.0)
-    bias_sigma_m: float = Field(default=0.006, ge=0.0, le=1.0)
+    bias_sigma_m: float = Field(default=0.003, ge=0.0, le=1.0)
     #: Prior for a calibration that states no uncertainty: relative to the reference.
     calibration_rotation_sigma_deg: float = Field(default=0.5, ge=0.0, le=20.0)
     calibration_translation_sigma_m: float = Field(default=0.005, ge=0.0, le=1.0)
