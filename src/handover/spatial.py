@@ -58,6 +58,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "SIDES",
+    "STANDARD_GRAVITY_MPS2",
     "FloatArray",
     "Pose",
     "Side",
@@ -81,6 +82,8 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 Side = Literal["left", "right"]
 SIDES: tuple[Side, Side] = ("left", "right")
+#: What an accelerometer at rest reads (m/s²; the conventional standard gravity).
+STANDARD_GRAVITY_MPS2 = 9.80665
 
 #: Accepted deviation of a quaternion's norm from 1 before it is renormalised.
 _UNIT_TOL = 1e-2

@@ -38,3 +38,7 @@ class BodyFrame(Message):
     """Bodies the tracker reported; ``body`` is the one chosen as the receiver."""
     body: Body | None = None
     """The receiver's body, or None when no body is tracked (an empty frame)."""
+    accel_in_camera_mps2: array_field("float32", 3, bound=160.0) | None = None  # type: ignore[valid-type]
+    """The sensor's accelerometer, averaged since the previous frame and rotated into the depth
+    camera frame (m/s²; specific force: at rest it points up, |a| ≈ 9.81); None without an IMU.
+    The fusion's tilt check compares its direction with the one the calibration recorded."""

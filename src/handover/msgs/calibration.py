@@ -91,6 +91,9 @@ class SensorCalibration(Message):
     residual: ResidualModel | None = None
     """Non-reference sensors: the disagreement with the reference it was left with (None: the
     fusion's drift settings give a prior)."""
+    up_in_camera: array_field("float64", 3, unit_rows=True, unit_tol=1e-6) | None = None  # type: ignore[valid-type]
+    """The accelerometer's up direction in this sensor's depth camera frame when it was
+    calibrated (unit; None: no IMU reading): a sensor whose up has turned since has tilted."""
 
 
 class Calibration(Message):

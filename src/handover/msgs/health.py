@@ -118,6 +118,11 @@ HEALTH_GAUGES: dict[str, tuple[str, str]] = {
         "resolved the flag), mm and deg (its rigid disagreement at the body), stat and "
         "threshold (χ²₆), frames (in the window), since_s (when flagged, epoch s)",
     ),
+    "tilt_<sensor_id>_<what>": (
+        "fusion",
+        "that sensor's accelerometer against the up its calibration recorded: flag (0/1: "
+        "tilted), deg (the angle), decided (0/1: a steady window compared them)",
+    ),
 }
 
 

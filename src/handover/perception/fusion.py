@@ -73,6 +73,7 @@ from handover.perception.palm import (
     update_palm_mode,
 )
 from handover.perception.refine import OnlineRefiner, Refinement, RefineParams
+from handover.perception.tilt import TiltMonitor, TiltParams, TiltState
 from handover.spatial import SIDES, FloatArray, Pose, Side, slerp_wxyz
 
 __all__ = [
@@ -127,6 +128,9 @@ class FusionParams(BaseModel):
     #: two sensors the drift test cannot tell which one moved, and refining the one that did
     #: not against the one that did would make both wrong and clear the flag) or ``apply``.
     refine: RefineParams = Field(default_factory=RefineParams)
+    #: Each sensor's accelerometer against the up its calibration recorded: names the sensor
+    #: that tilted, so a refinement moves that one (the reference included).
+    tilt: TiltParams = Field(default_factory=TiltParams)
 
 
 # A polish replaces an applied refinement only when a standard error shrinks by this factor.
@@ -160,6 +164,8 @@ class _Blend:
     to_offset_ns: int
     start_ns: int
     end_ns: int
+    #: The sensor it moves (the flagged one, or the reference: ``FusionEngine._moved_sensor``).
+    target_id: str = ""
 
 
 @dataclass
@@ -317,6 +323,12 @@ class FusionEngine:
         self._proposed: set[str] = set()
         self._rejected_reasons: dict[str, tuple[str, ...]] = {}
         self._refinements = 0
+        #: Per flagged sensor: which sensor its episode's refinements move (itself, or the
+        #: reference when only the reference's accelerometer turned).
+        self._moved: dict[str, str] = {}
+        self._tilt: TiltMonitor | None = (
+            TiltMonitor(tuple(sensor_ids), params.tilt) if params.tilt.enabled else None
+        )
         self.installed = calibration
         self._index = {sid: i for i, sid in enumerate(self.sensor_ids)}
         self.set_calibration(calibration)
@@ -349,6 +361,7 @@ class FusionEngine:
         self._resolved.clear()
         self._proposed.clear()
         self._rejected_reasons.clear()
+        self._moved.clear()
         self._use(calibration)
         ref = calibration.reference_sensor
         p = self.params
@@ -379,6 +392,8 @@ class FusionEngine:
             f.time_offset_ns = int(c.time_offset_ns)
             f.promises = _promises(calibration, sid)
             fronts.append(f)
+            if self._tilt is not None:
+                self._tilt.set_reference(sid, c.up_in_camera)
         self._fronts = fronts
         self.calibration = calibration
 
@@ -409,6 +424,26 @@ class FusionEngine:
     def drift_states(self) -> tuple[DriftState, ...]:
         """The drift test's verdict on each non-reference sensor (empty when it is off)."""
         return self._drift.states() if self._drift is not None else ()
+
+    def tilt_states(self) -> tuple[TiltState, ...]:
+        """The tilt check's verdict on each sensor (empty when it is off)."""
+        return self._tilt.states() if self._tilt is not None else ()
+
+    def _moved_sensor(self, sensor_id: str) -> tuple[str, str]:
+        """Which sensor a refinement of ``sensor_id`` against the reference moves, and why.
+        The reference only when its accelerometer says it tilted and the other's says it did
+        not (both decided); otherwise ``sensor_id``, as without accelerometers."""
+        ref = self.calibration.reference_sensor
+        if self._tilt is None:
+            return sensor_id, ""
+        r, o = self._tilt.state(ref), self._tilt.state(sensor_id)
+        if not (r.decided and o.decided):
+            return sensor_id, ""
+        why = (
+            f"accelerometers: {ref} turned {r.angle_deg:.2f}°, {sensor_id} "
+            f"{o.angle_deg:.2f}° from their calibrated up"
+        )
+        return (ref if r.tilted and not o.tilted else sensor_id), why
 
     def take_events(self) -> list[CalibrationEvent]:
         """Calibration events since the last call (flags, refinements proposed or applied)."""
@@ -451,7 +486,7 @@ class FusionEngine:
         for sid, b in list(self._blends.items()):
             # clamped: frames of another sensor may carry a slightly earlier aligned stamp
             frac = min(max((now_ns - b.start_ns) / max(b.end_ns - b.start_ns, 1), 0.0), 1.0)
-            f = self._fronts[self._index[sid]]
+            f = self._fronts[self._index[b.target_id or sid]]
             f.robot_T_camera = _interpolate_pose(b.from_pose, b.to_pose, frac)
             f.time_offset_ns = round(b.from_offset_ns + frac * (b.to_offset_ns - b.from_offset_ns))
             if frac >= 1.0:
@@ -473,6 +508,7 @@ class FusionEngine:
             if not st.flagged and (not polishing or full):
                 self._episode_ns.pop(sid, None)  # resolved, as well as it can be
                 self._applied.pop(sid, None)
+                self._moved.pop(sid, None)
                 continue
             if rp.mode == "propose" and sid in self._proposed:
                 continue
@@ -571,6 +607,10 @@ class FusionEngine:
         )
         if r is None:
             return
+        if sensor_id in self._moved:
+            moved, why = self._moved[sensor_id], "as earlier in this episode"
+        else:
+            moved, why = self._moved_sensor(sensor_id)
         summary = (
             f"{sensor_id} refined against {ref_id} from {r.n_points} joint pairs "
             f"({r.n_rejected} rejected): camera moved {r.moved_m * 100:.1f} cm, turned "
@@ -578,6 +618,10 @@ class FusionEngine:
             f"calibration; standard errors {r.rotation_se_deg:.2f}° / "
             f"{r.translation_se_m * 1000:.1f} mm, spread {r.spread_m[0] * 100:.0f} cm"
         )
+        if moved != sensor_id:
+            summary += f"; {moved} is the one that moved ({why}): {moved} is refined"
+        elif why:
+            summary += f" ({why})"
         if not r.usable:
             if self._rejected_reasons.get(sensor_id) != r.failed:
                 self._rejected_reasons[sensor_id] = r.failed
@@ -599,7 +643,7 @@ class FusionEngine:
         if rp.mode == "propose" and not (on_target or full):
             return  # nothing is in use meanwhile: propose the best the frames allow
         self._refinements += 1
-        refined = self._refined_calibration(sensor_id, r, robot_T_ref, now_ns)
+        refined = self._refined_calibration(sensor_id, r, robot_T_ref, now_ns, moved)
         if rp.mode == "propose":
             self._proposed.add(sensor_id)
             self._events.append(
@@ -620,24 +664,29 @@ class FusionEngine:
             or r.translation_se_m < _POLISH_GAIN * previous.translation_se_m
         ):
             return  # no better than what is in place: wait for more frames
-        f = self._fronts[self._index[sensor_id]]
+        f = self._fronts[self._index[moved]]
         blend_ns = int(self.params.refine.blend_s * 1e9)
         self._blends[sensor_id] = _Blend(
             f.robot_T_camera,
-            _pose_of(refined.for_sensor(sensor_id)),
+            _pose_of(refined.for_sensor(moved)),
             f.time_offset_ns,
-            int(refined.for_sensor(sensor_id).time_offset_ns),
+            int(refined.for_sensor(moved).time_offset_ns),
             now_ns,
             now_ns + blend_ns,
+            target_id=moved,
         )
         old_fronts = {x.sensor_id: (x.robot_T_camera, x.time_offset_ns) for x in self._fronts}
         self._use(refined)
         for x in self._fronts:  # the blend moves the sensor there; the others stay as they were
             x.robot_T_camera, x.time_offset_ns = old_fronts[x.sensor_id]
         # the first refinement of an episode starts the test's window afresh (the old frames
-        # were mapped with the transform that no longer holds); a polish is a small change
-        self._configure_drift(sensor_id, reset=previous is None)
+        # were mapped with the transform that no longer holds); a polish is a small change.
+        # A moved reference changes every pair.
+        for sid in self.sensor_ids if moved == ref_id else (sensor_id,):
+            if sid != ref_id:
+                self._configure_drift(sid, reset=previous is None)
         self._applied[sensor_id] = r
+        self._moved[sensor_id] = moved
         if sensor_id in self._flagged:
             self._resolved[sensor_id] = now_ns
         self._next_try_ns[sensor_id] = now_ns + blend_ns + int(self.params.refine.period_s * 1e9)
@@ -654,31 +703,58 @@ class FusionEngine:
         )
 
     def _refined_calibration(
-        self, sensor_id: str, r: Refinement, robot_T_ref: Pose, now_ns: int
+        self, sensor_id: str, r: Refinement, robot_T_ref: Pose, now_ns: int, moved: str
     ) -> Calibration:
+        """The calibration with ``moved`` re-registered: ``sensor_id`` onto the reference
+        (``robot_T_ref · ref_T_other``), or the reference onto ``sensor_id``, whose own pose
+        in the robot frame then stands (``robot_T_other · ref_T_other⁻¹``). The moved
+        sensor's recorded up becomes what its accelerometer reads now."""
         cal = self.calibration
-        robot_T_other = robot_T_ref.compose(r.reference_T_other)
-        old = cal.for_sensor(sensor_id)
+        ref_id = cal.reference_sensor
+        relative = build_calibration_uncertainty(r.reference_T_other, r.covariance)
+        old = cal.for_sensor(moved)
+        up = old.up_in_camera
+        if self._tilt is not None:
+            st = self._tilt.state(moved)
+            up = st.up_in_camera if st.up_in_camera is not None else up
+        if moved == sensor_id:
+            pose = robot_T_ref.compose(r.reference_T_other)
+            offset = int(r.time_offset_ns) + int(cal.for_sensor(ref_id).time_offset_ns)
+            uncertainty = relative
+        else:
+            other = cal.for_sensor(sensor_id)
+            pose = _pose_of(other).compose(r.reference_T_other.inverse())
+            offset = int(old.time_offset_ns)  # the clocks did not move with the mount
+            # against the robot: the chain robot → old reference → other → new reference,
+            # its promises and the refinement's in quadrature
+            parts = [u for u in (old.uncertainty, other.uncertainty) if u is not None]
+            rot2 = relative.rotation_sigma_rad**2 + sum(u.rotation_sigma_rad**2 for u in parts)
+            tr2 = relative.translation_sigma_m**2 + sum(u.translation_sigma_m**2 for u in parts)
+            uncertainty = CalibrationUncertainty(
+                relative_to="robot",
+                rotation_sigma_rad=math.sqrt(rot2),
+                translation_sigma_m=math.sqrt(tr2),
+            )
         entry = SensorCalibration(
-            sensor_id=sensor_id,
-            position_in_robot_m=robot_T_other.translation_m,
-            orientation_in_robot_wxyz=robot_T_other.wxyz,
-            time_offset_ns=int(r.time_offset_ns)
-            + int(cal.for_sensor(cal.reference_sensor).time_offset_ns),
+            sensor_id=moved,
+            position_in_robot_m=pose.translation_m,
+            orientation_in_robot_wxyz=pose.wxyz,
+            time_offset_ns=offset,
             method="refined",
             rmse_m=r.rmse_m,
             n_points=r.n_points,
-            uncertainty=build_calibration_uncertainty(r.reference_T_other, r.covariance),
+            uncertainty=uncertainty,
             residual=old.residual,
+            up_in_camera=up,
         )
         base_id = self.installed.calibration_id
         suffix = f"-r{self._refinements}"
         return Calibration(
             calibration_id=base_id[: 64 - len(suffix)] + suffix,
             created_ns=max(now_ns, 0),
-            reference_sensor=cal.reference_sensor,
-            sensors=tuple(entry if c.sensor_id == sensor_id else c for c in cal.sensors),
-            note=f"online refinement of {sensor_id} in {base_id}",
+            reference_sensor=ref_id,
+            sensors=tuple(entry if c.sensor_id == moved else c for c in cal.sensors),
+            note=f"online refinement of {moved} in {base_id}",
             refined_from=base_id,
         )
 
@@ -731,6 +807,8 @@ class FusionEngine:
                 self._drift.add_frame(frame.sensor_id, stamp_ns, cam, levels)
                 if self._refiner is not None:
                     self._refiner.add_frame(frame.sensor_id, frame.host_time_ns, cam, levels)
+        if self._tilt is not None:
+            self._tilt.add(frame.sensor_id, stamp_ns, frame.accel_in_camera_mps2)
         if self._drift is not None:
             self._upkeep(stamp_ns)
         for side in SIDES:

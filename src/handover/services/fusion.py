@@ -29,6 +29,7 @@ from handover.keys import FUSED_HANDS, FUSION_CALIBRATION, SENSOR_BODY_ALL
 from handover.msgs import BodyFrame, Calibration, FusedHands
 from handover.perception.drift import drift_gauges
 from handover.perception.fusion import FusionEngine, FusionParams, check_method
+from handover.perception.tilt import tilt_gauges
 from handover.transport.bus import Bus
 from handover.transport.runtime import Periodic, ServiceStartError, run_service
 
@@ -237,6 +238,7 @@ class FusionService:
         detail = f"method {self.settings.fusion.method}"
         states = self.engine.drift_states()
         gauges |= drift_gauges(states)
+        gauges |= tilt_gauges(self.engine.tilt_states())
         resolved = self.engine.resolved_drift
         for st in states:
             gauges[f"drift_{st.sensor_id}_resolved"] = float(st.sensor_id in resolved)

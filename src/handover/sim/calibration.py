@@ -1,7 +1,8 @@
 """The calibration a simulated fusion is given: the true mounts plus a drawn calibration error.
 
 The error's size is what our own calibration procedure achieves on simulated sessions
-(``[calibration_error]`` in the scenario). Each non-reference sensor also carries the
+(``[calibration_error]`` in the scenario); each sensor with an accelerometer records its up
+direction as mounted. Each non-reference sensor also carries the
 :class:`~handover.msgs.ResidualModel` that its disagreement with the reference follows under
 the scenario's sensor model (:func:`build_sim_residual_model`), as ``handover calibrate
 sensors`` measures one on a real session: the fusion's drift test then tests against the noise
@@ -110,6 +111,9 @@ def build_sim_calibration(sc: Scenario, rng: np.random.Generator) -> Calibration
                 method="scenario",
                 uncertainty=promise,
                 residual=None if s is sc.sensors[0] else build_sim_residual_model(sc.sensors[0], s),
+                # what the accelerometer read while calibrating: the true mount's up (a
+                # session's average leaves micro-g; the base stands level)
+                up_in_camera=None if s.imu is None else R.T @ np.array([0.0, 0.0, 1.0]),
             )
         )
     return Calibration(

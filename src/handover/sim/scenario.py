@@ -28,6 +28,7 @@ from handover.config import ConfigError, format_validation_error
 __all__ = [
     "BoxSpec",
     "ExperimentSpec",
+    "ImuSpec",
     "JointNoiseSpec",
     "JudgeSpec",
     "LadderPart",
@@ -244,6 +245,15 @@ class SensorMoveSpec(_Spec):
     random_direction: bool = False
 
 
+class ImuSpec(_Spec):
+    """The sensor's accelerometer (Azure Kinect DK: an LSM6DSMUS, read at 1.6 kHz)."""
+
+    #: Noise density (µg/√Hz; the LSM6DSM data sheet, high-performance mode: 90).
+    accel_noise_density_ug: NonNeg = 90.0
+    #: Output data rate (Hz): the samples averaged into one frame's reading.
+    rate_hz: Pos = 1600.0
+
+
 class SensorSpec(_Spec):
     sensor_id: str = Field(pattern=r"^[a-z][a-z0-9_]{0,31}$")
     #: Mount on the robot (robot frame) and aim: pitch > 0 looks up, yaw > 0 looks left.
@@ -266,6 +276,8 @@ class SensorSpec(_Spec):
     tracker: TrackerSpec
     #: Knocks on the mount during a run (none: the sensor stays where it was calibrated).
     moves: tuple[SensorMoveSpec, ...] = ()
+    #: The accelerometer (None: a sensor without one; frames then carry no reading).
+    imu: ImuSpec | None = Field(default_factory=ImuSpec)
 
 
 class CalibrationErrorSpec(_Spec):

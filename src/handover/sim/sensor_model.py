@@ -24,6 +24,8 @@ The model never sees which fusion method consumes its frames.
 
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
@@ -32,7 +34,13 @@ from handover.k4abt import NUM_JOINTS, Confidence, Joint
 from handover.msgs import Body, BodyFrame
 from handover.sim.geometry import Boxes, Capsules, cast_rays, points_inside
 from handover.sim.scenario import SensorSpec
-from handover.spatial import FloatArray, Pose, matrices_to_wxyz, quaternion_multiply_wxyz
+from handover.spatial import (
+    STANDARD_GRAVITY_MPS2,
+    FloatArray,
+    Pose,
+    matrices_to_wxyz,
+    quaternion_multiply_wxyz,
+)
 
 __all__ = [
     "BODY_CAPSULES",
@@ -178,6 +186,9 @@ class SensorModel:
     ) -> None:
         self.spec = spec
         self.rng = rng
+        # The accelerometer draws from a child stream: the joints' draws stay what they were.
+        self._imu_rng = rng.spawn(1)[0] if spec.imu is not None else None
+        self._imu_track: deque[tuple[float, FloatArray]] = deque(maxlen=3)
         n = spec.noise
         self.base_R_cam = camera_rotation_in_base(spec.pitch_deg, spec.yaw_deg)
         self.base_p_cam = np.array(spec.position_in_robot_m, dtype=np.float64)
@@ -383,6 +394,7 @@ class SensorModel:
             seq=self.seq,
             sensor_time_ns=max(int(t_s * 1e9), 0),
             host_time_ns=max(host_time_ns, 0),
+            accel_in_camera_mps2=self._accelerometer(t_s, dt, pose),
         )
         a = np.exp(-dt / self._corr_tau)[:, None]
         self.corr = a * self.corr + self.rng.normal(
@@ -446,6 +458,27 @@ class SensorModel:
             confidence=conf,
         )
         return BodyFrame.trusted(bodies_in_view=1, body=body_msg, **frame_kw)
+
+    def _accelerometer(self, t_s: float, dt: float, pose: Pose) -> FloatArray | None:
+        """The accelerometer's mean over the frame, camera frame: the specific force (the
+        camera's acceleration, by finite differences of its last three positions, plus g up)
+        and the noise of ``rate_hz · dt`` samples averaged. A knock is a jolt: the frame it
+        falls in reads far from 1 g."""
+        imu = self.spec.imu
+        if imu is None or self._imu_rng is None:
+            return None
+        self._imu_track.append((t_s, pose.translation_m.copy()))
+        accel = np.zeros(3)
+        if len(self._imu_track) == 3:
+            (t0, p0), (t1, p1), (t2, p2) = self._imu_track
+            if t2 > t1 > t0:
+                accel = 2.0 * ((p2 - p1) / (t2 - t1) - (p1 - p0) / (t1 - t0)) / (t2 - t0)
+        force_world = accel + np.array([0.0, 0.0, STANDARD_GRAVITY_MPS2])
+        sigma = imu.accel_noise_density_ug * 1e-6 * STANDARD_GRAVITY_MPS2
+        sigma *= np.sqrt(imu.rate_hz / 2.0) / np.sqrt(max(imu.rate_hz * max(dt, 1e-6), 1.0))
+        return np.asarray(
+            pose.rotation.T @ force_world + self._imu_rng.normal(0.0, sigma, 3), dtype=np.float64
+        )
 
     def _advance_smooth(self, dt: float) -> None:
         a = np.exp(-dt / (self._corr_tau / 3.0))[:, None]

@@ -155,6 +155,21 @@ class Monitor:
                 out.append(f"calibration: {sid} agrees with the reference: {fig}")
         if not sensors and hands is not None and hands.calibration_drift:
             out.append(f"calibration DRIFT: {', '.join(hands.calibration_drift)} flagged")
+        tilted = sorted({k[5:-5] for k in g if k.startswith("tilt_") and k.endswith("_flag")})
+        if tilted:
+            out.append(
+                "accelerometers: "
+                + ", ".join(
+                    f"{sid} {g.get(f'tilt_{sid}_deg', 0.0):.2f}°"
+                    + (
+                        " TILTED"
+                        if g.get(f"tilt_{sid}_flag", 0.0)
+                        else ("" if g.get(f"tilt_{sid}_decided", 0.0) else " (undecided)")
+                    )
+                    for sid in tilted
+                )
+                + " from their calibrated up"
+            )
         return out
 
     def run(

@@ -1,0 +1,109 @@
+"""A knocked sensor on a simulated session: the accelerometers name it, and the refinement
+moves that one, the reference included (the fusion never sees the true mount)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from handover.perception.fusion import FusionEngine, FusionParams
+from handover.perception.refine import RefineParams
+from handover.perception.tilt import TiltParams
+from handover.sim.calibration import build_sim_calibration
+from handover.sim.scenario import Scenario, SensorMoveSpec, load_scenario
+from handover.sim.sensor_model import SensorModel
+from handover.sim.sessions import simulate_tracking_session
+from handover.sim.world import World
+from handover.spatial import Pose
+
+KNOCK_AT_S = 15.0
+SECONDS = 32.0
+AHEAD = np.array([0.0, 0.0, 2.0])  # where the receiver's hands are, in the camera frame
+
+
+def _knocked(sensor: str) -> Scenario:
+    sc = load_scenario("default")
+    move = SensorMoveSpec(
+        at_s=KNOCK_AT_S, translation_m=(0.05, 0, 0), rotation_deg=(0, 0, 3.0), random_direction=True
+    )
+    sens = [
+        s.model_copy(update={"moves": (move,)}) if s.sensor_id == sensor else s for s in sc.sensors
+    ]
+    return sc.model_copy(update={"sensors": tuple(sens)})
+
+
+def _run(sc: Scenario, seed: int, tilt: bool) -> tuple[FusionEngine, list[str]]:
+    frames = simulate_tracking_session(sc, seed, SECONDS)
+    cal = build_sim_calibration(sc, World(sc, 1, seed).rng_calibration)
+    params = FusionParams(
+        method="weighted", refine=RefineParams(mode="apply"), tilt=TiltParams(enabled=tilt)
+    )
+    eng = FusionEngine(sc.sensor_ids, cal, params)
+    rows = sorted((f.host_time_ns, sid, f) for sid, fs in frames.items() for f in fs)
+    messages = []
+    for t, _, f in rows:
+        eng.on_frame(f, t + 2_000_000)
+        messages += [f"{e.kind}: {e.message}" for e in eng.take_events()]
+    return eng, messages
+
+
+def _true_mount(sc: Scenario, seed: int, sensor: str) -> Pose:
+    """Where the knocked sensor really is (the simulator's own mount; the fusion never sees it)."""
+    i = sc.sensor_ids.index(sensor)
+    w = World(sc, 1, seed)
+    m = SensorModel(sc.sensors[i], w.sensor_rngs[i], sc.receiver.hand_radius_m, w.move_rngs[i])
+    R, p = m.mount_at(SECONDS)
+    return Pose.from_rotation(p, R)
+
+
+def _pose(eng: FusionEngine, sensor: str) -> Pose:
+    c = eng.calibration.for_sensor(sensor)
+    return Pose(c.position_in_robot_m, c.orientation_in_robot_wxyz)
+
+
+def _error_ahead_m(a: Pose, b: Pose) -> float:
+    return float(np.linalg.norm(a.apply(AHEAD) - b.apply(AHEAD)))
+
+
+@pytest.mark.parametrize(("knocked", "other"), [("top", "bottom"), ("bottom", "top")])
+def test_the_knocked_sensor_is_the_one_refined(knocked: str, other: str) -> None:
+    sc = _knocked(knocked)
+    eng, messages = _run(sc, 1, tilt=True)
+    applied = [m for m in messages if m.startswith("applied")]
+    assert applied, messages
+    if knocked == "top":  # the reference: named by its accelerometer
+        assert all(f"{knocked} is the one that moved" in m for m in applied), applied[0]
+    else:
+        assert not any("is the one that moved" in m for m in applied), applied[0]
+    installed = eng.installed
+    # the sensor that did not move keeps its installed calibration exactly
+    assert _pose(eng, other) == Pose(
+        installed.for_sensor(other).position_in_robot_m,
+        installed.for_sensor(other).orientation_in_robot_wxyz,
+    )
+    true = _true_mount(sc, 1, knocked)
+    before = Pose(
+        installed.for_sensor(knocked).position_in_robot_m,
+        installed.for_sensor(knocked).orientation_in_robot_wxyz,
+    )
+    after = _pose(eng, knocked)
+    # 5 cm / 3° off before (7-14 cm at the hands); back within centimetres
+    assert _error_ahead_m(before, true) > 0.05
+    assert _error_ahead_m(after, true) < 0.03, (_error_ahead_m(before, true), messages[-1])
+    assert np.degrees(after.angle_to_rad(true)) < 1.5
+    # the refined sensor's recorded up is its accelerometer's now: no tilt left
+    assert not any(st.tilted for st in eng.tilt_states())
+
+
+def test_without_accelerometers_the_reference_knock_moves_the_wrong_sensor() -> None:
+    """What happened before the tilt check (and still does without an IMU): the other sensor
+    is refined onto the knocked reference, so both end up wrong in the robot frame."""
+    sc = _knocked("top")
+    eng, messages = _run(sc, 1, tilt=False)
+    assert any(m.startswith("applied") for m in messages), messages
+    installed = eng.installed.for_sensor("top")
+    assert _pose(eng, "top") == Pose(
+        installed.position_in_robot_m, installed.orientation_in_robot_wxyz
+    )
+    true_bottom = _true_mount(sc, 1, "bottom")  # bottom never moved
+    assert _error_ahead_m(_pose(eng, "bottom"), true_bottom) > 0.05
