@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from handover.perception.tilt import TiltMonitor, TiltParams, tilt_gauges
+from handover.perception.tilt import TiltMonitor, TiltParams, build_up_in_camera, tilt_gauges
 from handover.spatial import STANDARD_GRAVITY_MPS2
 
 #: A camera pitched 15° down: its up, camera frame (+y down, +z forward).
@@ -134,3 +134,14 @@ def test_gauges_and_disabled() -> None:
     off.set_reference("top", UP)
     _feed(off, "top", 0.0, 3.0)
     assert not off.state("top").decided
+
+
+def test_what_a_calibration_records_is_the_mean_up_at_rest() -> None:
+    rng = np.random.default_rng(3)
+    at_rest = [STANDARD_GRAVITY_MPS2 * UP + rng.normal(0.0, NOISE_MPS2, 3) for _ in range(60)]
+    pushed = [STANDARD_GRAVITY_MPS2 * UP + np.array([0.0, 0.0, 2.0]) for _ in range(20)]
+    up, n, spread = build_up_in_camera([*at_rest, *pushed, None])
+    assert up is not None and n == 60 and spread < 0.05  # the pushed readings are left out
+    assert math.degrees(math.acos(min(float(up @ UP), 1.0))) < 0.01
+    assert build_up_in_camera([None, None]) == (None, 0, 0.0)  # no IMU
+    assert build_up_in_camera(at_rest[:10])[0] is None  # too few to record

@@ -72,6 +72,13 @@ def test_hand_eye_then_sensors_recovers_both_mounts(
     assert 0.2 < residual.correlation_time_s < 1.0, residual.correlation_time_s
     assert 0.0 < promise.translation_sigma_m < 0.01 and 0.0 < promise.rotation_sigma_rad < 0.02
     assert "drift model" in out and "the fit promises" in out
+    # each sensor's accelerometer up, for the tilt check: the mount's up within 0.05°
+    assert "accelerometer up recorded" in out
+    for sid in ("top", "bottom"):
+        up = cal.for_sensor(sid).up_in_camera
+        assert up is not None
+        true_up = _truth(sid)[1].inv().apply([0.0, 0.0, 1.0])
+        assert np.degrees(np.arccos(np.clip(float(np.dot(up, true_up)), -1, 1))) < 0.05
 
 
 def test_alpha_from_a_session_is_printed(

@@ -30,7 +30,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from handover.spatial import STANDARD_GRAVITY_MPS2, FloatArray
 
-__all__ = ["TiltMonitor", "TiltParams", "TiltState", "tilt_gauges"]
+__all__ = ["TiltMonitor", "TiltParams", "TiltState", "build_up_in_camera", "tilt_gauges"]
 
 
 class TiltParams(BaseModel):
@@ -154,6 +154,28 @@ class TiltMonitor:
         s.angle_deg = float(np.degrees(np.arccos(np.clip(float(mean @ s.reference), -1.0, 1.0))))
         s.decided = True
         s.tilted = s.angle_deg > self.p.allowance_deg
+
+
+def build_up_in_camera(
+    readings: list[FloatArray | None], params: TiltParams | None = None
+) -> tuple[FloatArray | None, int, float]:
+    """What a calibration records: the mean up direction of a session's readings at rest
+    (within ``static_tolerance_mps2`` of 1 g), how many there were, and their RMS spread
+    about it (degrees). None with fewer than ``min_frames`` such readings (no IMU, or a
+    sensor that never stood still)."""
+    p = params or TiltParams()
+    a = np.array([r for r in readings if r is not None and np.isfinite(r).all()], dtype=float)
+    if a.size == 0:
+        return None, 0, 0.0
+    norms = np.linalg.norm(a, axis=1)
+    a = a[np.abs(norms - STANDARD_GRAVITY_MPS2) <= p.static_tolerance_mps2]
+    if len(a) < p.min_frames:
+        return None, len(a), 0.0
+    dirs = a / np.linalg.norm(a, axis=1)[:, None]
+    mean = dirs.mean(axis=0)
+    mean /= np.linalg.norm(mean)
+    spread = np.degrees(np.arccos(np.clip(dirs @ mean, -1.0, 1.0)))
+    return mean, len(a), float(math.sqrt(float(np.mean(spread**2))))
 
 
 def tilt_gauges(states: tuple[TiltState, ...]) -> dict[str, float]:

@@ -52,6 +52,7 @@ from handover.perception.confidence import (
     suggest_alpha,
     update_hand_confidence,
 )
+from handover.perception.tilt import build_up_in_camera
 from handover.spatial import Pose
 
 __all__ = [
@@ -315,6 +316,28 @@ def calibrate_sensors(
         # keep what the base had for the reference (its hand-eye fit figures)
         ref_entry = _load(into).for_sensor(reference)
         cal = cal.model_copy(update={"sensors": (ref_entry, *cal.sensors[1:])})
+    # each sensor's accelerometer up, for the fusion's tilt check
+    ups = {}
+    for sid in (reference, *others):
+        up, n, spread = build_up_in_camera([f.accel_in_camera_mps2 for f in frames[sid]])
+        if up is None:
+            report.append(
+                f"  {sid}: no accelerometer up recorded ({n} readings at rest): its tilt is "
+                "not checked"
+            )
+            continue
+        ups[sid] = up
+        report.append(
+            f"  {sid}: accelerometer up recorded from {n} readings at rest (spread {spread:.3f}°)"
+        )
+    cal = cal.model_copy(
+        update={
+            "sensors": tuple(
+                e.model_copy(update={"up_in_camera": ups[e.sensor_id]}) if e.sensor_id in ups else e
+                for e in cal.sensors
+            )
+        }
+    )
     if warnings and not force:
         raise CalibrationSuspect(warnings, cal, report)
     report += [f"WARNING (forced): {w}" for w in warnings]

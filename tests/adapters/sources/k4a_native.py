@@ -27,7 +27,13 @@ from typing import Any
 import numpy as np
 import pytest
 from numpy.typing import NDArray
-from pykinect_azure.k4a._k4atypes import k4a_calibration_t, k4a_device_configuration_t
+from pykinect_azure.k4a._k4atypes import (
+    K4A_CALIBRATION_TYPE_ACCEL,
+    K4A_CALIBRATION_TYPE_DEPTH,
+    k4a_calibration_t,
+    k4a_device_configuration_t,
+    k4a_imu_sample_t,
+)
 from pykinect_azure.k4abt._k4abtTypes import (
     K4ABT_JOINT_COUNT,
     k4abt_joint_t,
@@ -102,6 +108,11 @@ class NativeKinect:
         self.queue_capacity = 3
         self.auto_infer = True
         self.started_config: dict[str, int] | None = None
+        #: IMU samples the device has ready: (accelerometer device time µs, (x, y, z) m/s²)
+        self.imu: deque[tuple[int, tuple[float, float, float]]] = deque()
+        self.imu_started = False
+        #: the calibration's ACCEL → DEPTH rotation (row-major), as the device reports it
+        self.accel_to_depth = np.eye(3)
         self.tracker_config: dict[str, int] | None = None
         self._ids = itertools.count(1)
         self._captures: dict[int, FakeCapture] = {}
@@ -214,8 +225,29 @@ class NativeKinect:
             return K4A_RESULT_SUCCEEDED
 
         def get_calibration(dev: int, depth_mode: int, color: int, out: Any) -> int:
-            out[0] = k4a_calibration_t()
+            cal = k4a_calibration_t()
+            ext = cal.extrinsics[K4A_CALIBRATION_TYPE_ACCEL][K4A_CALIBRATION_TYPE_DEPTH]
+            for i, v in enumerate(self.accel_to_depth.reshape(9)):
+                ext.rotation[i] = float(v)
+            out[0] = cal
             return K4A_RESULT_SUCCEEDED
+
+        def start_imu(dev: int) -> int:
+            assert self.started_config is not None, "the IMU started before the cameras"
+            self.imu_started = True
+            return K4A_RESULT_SUCCEEDED
+
+        def get_imu_sample(dev: int, out: Any, timeout: int) -> int:
+            self._wait("k4a_device_get_imu_sample", timeout)
+            if not self.imu:
+                return WAIT_TIMEOUT
+            us, acc = self.imu.popleft()
+            sample = k4a_imu_sample_t()
+            sample.acc_timestamp_usec = us
+            for i, v in enumerate(acc):
+                sample.acc_sample.v[i] = v
+            out[0] = sample
+            return WAIT_SUCCEEDED
 
         def start_cameras(dev: int, config: Any) -> int:
             c = config[0]
@@ -245,7 +277,12 @@ class NativeKinect:
                 (_H, ctypes.POINTER(k4a_device_configuration_t)),
                 start_cameras,
             ),
-            "k4a_device_start_imu": (_C, (_H,), lambda dev: K4A_RESULT_SUCCEEDED),
+            "k4a_device_start_imu": (_C, (_H,), start_imu),
+            "k4a_device_get_imu_sample": (
+                _C,
+                (_H, ctypes.POINTER(k4a_imu_sample_t), ctypes.c_int32),
+                get_imu_sample,
+            ),
             "k4a_device_stop_imu": (None, (_H,), lambda dev: None),
             "k4a_device_stop_cameras": (None, (_H,), lambda dev: None),
             "k4a_device_close": (None, (_H,), lambda dev: None),

@@ -30,6 +30,7 @@ from tests.adapters.sources.k4a_native import FakeBody, FakeCapture, NativeKinec
 from tests.helpers import BusFactory
 
 CTX = SourceContext(sensor_id="top", receiver=ReceiverParams())
+WAIT_FAILED_RESULT = 1  # k4a_wait_result_t K4A_WAIT_RESULT_FAILED
 FRAME_US = 33_333  # 30 fps
 
 
@@ -236,6 +237,7 @@ def test_poll_never_waits_and_takes_everything_that_is_ready(
     assert waits and set(waits) == {0}  # never K4A_WAIT_INFINITE (-1), never a finite wait
     assert set(native.timeouts) == {
         "k4a_device_get_capture",
+        "k4a_device_get_imu_sample",
         "k4abt_tracker_enqueue_capture",
         "k4abt_tracker_pop_result",
     }
@@ -362,7 +364,73 @@ def test_only_the_depth_camera_runs_standalone(native: NativeKinect, source: Liv
     assert cfg["camera_fps"] == pk.K4A_FRAMES_PER_SECOND_30
     assert cfg["synchronized_images_only"] == 0
     assert cfg["wired_sync_mode"] == pk.K4A_WIRED_SYNC_MODE_STANDALONE
-    assert "k4a_device_start_imu" not in native.names()
+    # the IMU (for the tilt check) after the cameras, as the SDK requires
+    names = native.names()
+    assert names.index("k4a_device_start_imu") > names.index("k4a_device_start_cameras")
+
+
+def test_frames_carry_the_accelerometer_mean_since_the_previous_frame_in_the_depth_frame(
+    native: NativeKinect, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # the accelerometer's axes against the depth camera's: a quarter turn about z
+    native.accel_to_depth = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    src = LiveFrames(Settings(), CTX)
+    try:
+        # 1.6 kHz samples reading 1 g along the accelerometer's +x, with a ±0.01 alternation
+        for k in range(120):
+            native.imu.append((1_000_000 + k * 625, (9.81 + (0.01 if k % 2 else -0.01), 0.0, 0.0)))
+        native.arrive(
+            FakeCapture(1_000_000 + 50 * 625, 10**9, [make_body(1, (0.0, 0.0, 1500.0))]),
+            FakeCapture(1_000_000 + 100 * 625, 10**9 + 10**8),
+        )
+        first, second = src.poll(time.time_ns())
+        # the first frame: samples 0-50 (51, mean 9.81 - 0.01/51); the second: 51-100
+        assert first.accel_in_camera_mps2 is not None and second.accel_in_camera_mps2 is not None
+        np.testing.assert_allclose(
+            first.accel_in_camera_mps2, [0.0, 9.81 - 0.01 / 51, 0.0], atol=1e-5
+        )
+        np.testing.assert_allclose(second.accel_in_camera_mps2, [0.0, 9.81, 0.0], atol=1e-5)
+        assert src.counters["imu_samples"] == 120
+        native.arrive(FakeCapture(1_000_000 + 200 * 625, 10**9 + 2 * 10**8))
+        (third,) = src.poll(time.time_ns())  # the rest: samples 101-119 (10 odd, 9 even)
+        assert third.accel_in_camera_mps2 is not None
+        np.testing.assert_allclose(
+            third.accel_in_camera_mps2, [0.0, 9.81 + 0.01 / 19, 0.0], atol=1e-5
+        )
+        native.arrive(FakeCapture(1_000_000 + 300 * 625, 10**9 + 3 * 10**8))
+        (fourth,) = src.poll(time.time_ns())
+        assert fourth.accel_in_camera_mps2 is None  # no sample since the previous frame
+    finally:
+        src.close()
+
+
+def test_an_imu_that_fails_is_counted_and_left_off_while_tracking_goes_on(
+    native: NativeKinect, source: LiveFrames
+) -> None:
+    native.imu.append((1_000_000, (9.81, 0.0, 0.0)))
+    native.fail["k4a_device_get_imu_sample"] = WAIT_FAILED_RESULT
+    native.arrive(FakeCapture(1_000_000, 10**9, [make_body(1, (0.0, 0.0, 1500.0))]))
+    (frame,) = source.poll(time.time_ns())
+    assert frame.body is not None and frame.accel_in_camera_mps2 is None
+    assert source.counters["imu_errors"] == 1
+    del native.fail["k4a_device_get_imu_sample"]
+    native.arrive(FakeCapture(1_000_000 + FRAME_US, 10**9 + FRAME_US * 1000))
+    source.poll(time.time_ns())
+    assert source.counters["imu_errors"] == 1  # not asked again
+
+
+def test_without_the_imu_it_is_not_started_and_frames_carry_no_reading(
+    native: NativeKinect,
+) -> None:
+    src = LiveFrames(Settings(imu=False), CTX)
+    try:
+        native.imu.append((1_000_000, (9.81, 0.0, 0.0)))
+        native.arrive(FakeCapture(1_000_000, 10**9))
+        (frame,) = src.poll(time.time_ns())
+        assert frame.accel_in_camera_mps2 is None
+        assert "k4a_device_start_imu" not in native.names()
+    finally:
+        src.close()
 
 
 @pytest.mark.parametrize(

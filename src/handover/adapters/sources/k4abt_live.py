@@ -20,6 +20,12 @@ real ``pykinect_azure`` with its native functions faked, see there):
 - The body tracker runs on the GPU (CUDA) unless ``processing = "cpu"``: pykinect falls back to
   the CPU without a word when ``libonnxruntime_providers_cuda.so`` does not load, and that is
   refused here, with the reason.
+- **The accelerometer** (``imu = true``): started after the cameras (the SDK needs them
+  running), its samples drained with a timeout of 0 at every poll, and each body frame gets
+  the mean of the samples up to its device time since the previous frame, rotated into the
+  depth camera frame by the device's own ``ACCEL → DEPTH`` extrinsics
+  (``BodyFrame.accel_in_camera_mps2``, for the fusion's tilt check). An IMU that fails is
+  counted (``imu_errors``) and left off; body tracking goes on.
 
 **Time base.** ``sensor_time_ns`` is the SDK's device timestamp (µs on the sensor's own clock,
 centre of the depth exposure, as ``k4abt_frame_get_device_timestamp_usec`` returns it) × 1000.
@@ -64,6 +70,8 @@ __all__ = ["DeviceClockMap", "LiveFrames", "Settings", "open_source", "skeleton_
 _WAIT_SUCCEEDED, _WAIT_FAILED, _WAIT_TIMEOUT = 0, 1, 2
 #: Most captures / results taken in one poll (a poll that fell behind catches up over a few).
 _MAX_PER_POLL = 8
+#: Most IMU samples taken in one poll (1.6 kHz: a poll 1 s late takes them all), and kept.
+_MAX_IMU_PER_POLL = 2048
 
 
 class Settings(SourceSettings):
@@ -85,6 +93,8 @@ class Settings(SourceSettings):
     k4abt_library: Path | None = None
     #: Span of captures over which the device-to-host clock offset is the minimum (s).
     clock_window_s: float = Field(default=10.0, gt=0.0, le=600.0)
+    #: Read the accelerometer into every frame (the fusion's tilt check names a knocked sensor).
+    imu: bool = True
 
     @model_validator(mode="after")
     def _check(self) -> Settings:
@@ -220,8 +230,14 @@ class LiveFrames:
             "captures_without_depth": 0,
             "skeletons_failed": 0,
             "bodies_rejected": 0,
+            "imu_samples": 0,
+            "imu_errors": 0,
         }
         self._seq = 0
+        self._imu_on = False
+        #: IMU samples not yet averaged into a frame: (device ns, accelerometer frame, m/s²)
+        self._imu: deque[tuple[int, NDArray[np.float64]]] = deque(maxlen=_MAX_IMU_PER_POLL)
+        self._accel_to_depth = np.eye(3)
         try:
             self._open(settings)
         except BaseException:
@@ -260,7 +276,17 @@ class LiveFrames:
         with _sdk_call(f"opening Azure Kinect device {s.device_index}"):
             self.device = pk.Device(s.device_index)
         with _sdk_call(f"starting the cameras of device {s.device_index}"):
-            self.device.start_cameras(cfg)  # the IMU is not needed
+            self.device.start_cameras(cfg)
+        if s.imu:
+            with _sdk_call(f"starting the IMU of device {s.device_index}"):
+                self.device.start_imu()  # after the cameras: the SDK needs them running
+            self._imu_on = True
+            # extrinsics[source][target] maps source to target; rotation row-major
+            ext = pk.Device.calibration._handle.extrinsics
+            accel, depth = int(pk.K4A_CALIBRATION_TYPE_ACCEL), int(pk.K4A_CALIBRATION_TYPE_DEPTH)
+            self._accel_to_depth = np.array(ext[accel][depth].rotation, dtype=np.float64).reshape(
+                3, 3
+            )
         with _sdk_call("starting the body tracker"):
             self.tracker = pk.start_body_tracker(calibration=pk.Device.calibration)
 
@@ -300,6 +326,35 @@ class LiveFrames:
                     )
             finally:
                 k4a.k4a_capture_release(capture)
+
+    def _take_imu(self) -> None:
+        """Every IMU sample the device has ready (never waiting)."""
+        if not self._imu_on:
+            return
+        k4a = self._k4a
+        for _ in range(_MAX_IMU_PER_POLL):
+            sample = k4a.k4a_imu_sample_t()
+            got = k4a.k4a_device_get_imu_sample(self.device.handle(), sample, 0)
+            if got == _WAIT_TIMEOUT:
+                return
+            if got != _WAIT_SUCCEEDED:
+                self.counters["imu_errors"] += 1
+                self._imu_on = False  # frames go on without readings
+                self._imu.clear()
+                return
+            self.counters["imu_samples"] += 1
+            self._imu.append(
+                (int(sample.acc_timestamp_usec) * 1000, np.array(sample.acc_sample.v, dtype=float))
+            )
+
+    def _accel_until(self, device_ns: int) -> NDArray[np.float64] | None:
+        """The mean of the samples up to ``device_ns`` (those are used up), depth camera frame."""
+        taken = []
+        while self._imu and self._imu[0][0] <= device_ns:
+            taken.append(self._imu.popleft()[1])
+        if not taken:
+            return None
+        return np.asarray(self._accel_to_depth @ np.mean(taken, axis=0), dtype=np.float64)
 
     def _bodies(self, frame: Any) -> list[tuple[int, Any, Any, Any]]:
         k4abt = self._k4abt
@@ -342,12 +397,14 @@ class LiveFrames:
             host_time_ns=host_ns,
             bodies_in_view=len(bodies),
             body=body,
+            accel_in_camera_mps2=self._accel_until(device_ns),
         )
 
     def poll(self, now_ns: int) -> list[BodyFrame]:
         """Body frames the tracker has finished since the last poll (never blocks)."""
         k4abt = self._k4abt
         self._take_captures()
+        self._take_imu()
         wall_minus_mono_ns = time.time_ns() - time.monotonic_ns()
         out = []
         for _ in range(_MAX_PER_POLL):
@@ -374,7 +431,8 @@ class LiveFrames:
             tracker.destroy()
         device, self.device = self.device, None
         if device is not None:
-            device.close()
+            self._imu_on = False
+            device.close()  # pykinect's close stops the IMU, then the cameras
 
 
 def open_source(settings: Settings, ctx: SourceContext) -> LiveFrames:
