@@ -32,7 +32,7 @@ def _knocked(sensor: str) -> Scenario:
     return sc.model_copy(update={"sensors": tuple(sens)})
 
 
-def _run(sc: Scenario, seed: int, tilt: bool) -> tuple[FusionEngine, list[str]]:
+def _run(sc: Scenario, seed: int, tilt: bool) -> tuple[FusionEngine, list[str], list[str | None]]:
     frames = simulate_tracking_session(sc, seed, SECONDS)
     cal = build_sim_calibration(sc, World(sc, 1, seed).rng_calibration)
     params = FusionParams(
@@ -40,11 +40,16 @@ def _run(sc: Scenario, seed: int, tilt: bool) -> tuple[FusionEngine, list[str]]:
     )
     eng = FusionEngine(sc.sensor_ids, cal, params)
     rows = sorted((f.host_time_ns, sid, f) for sid, fs in frames.items() for f in fs)
-    messages = []
+    messages: list[str] = []
+    moved: list[str | None] = []
     for t, _, f in rows:
         eng.on_frame(f, t + 2_000_000)
-        messages += [f"{e.kind}: {e.message}" for e in eng.take_events()]
-    return eng, messages
+        for e in eng.take_events():
+            messages.append(f"{e.kind}: {e.message}")
+            if e.kind == "applied":
+                assert e.sensor_id == "bottom"  # the pair the drift test flagged
+                moved.append(e.moved)
+    return eng, messages, moved
 
 
 def _true_mount(sc: Scenario, seed: int, sensor: str) -> Pose:
@@ -68,9 +73,10 @@ def _error_ahead_m(a: Pose, b: Pose) -> float:
 @pytest.mark.parametrize(("knocked", "other"), [("top", "bottom"), ("bottom", "top")])
 def test_the_knocked_sensor_is_the_one_refined(knocked: str, other: str) -> None:
     sc = _knocked(knocked)
-    eng, messages = _run(sc, 1, tilt=True)
+    eng, messages, moved = _run(sc, 1, tilt=True)
     applied = [m for m in messages if m.startswith("applied")]
     assert applied, messages
+    assert moved and set(moved) == {knocked}  # CalibrationEvent.moved names the one re-registered
     if knocked == "top":  # the reference: named by its accelerometer
         assert all(f"{knocked} is the one that moved" in m for m in applied), applied[0]
     else:
@@ -99,8 +105,9 @@ def test_without_accelerometers_the_reference_knock_moves_the_wrong_sensor() -> 
     """What happened before the tilt check (and still does without an IMU): the other sensor
     is refined onto the knocked reference, so both end up wrong in the robot frame."""
     sc = _knocked("top")
-    eng, messages = _run(sc, 1, tilt=False)
+    eng, messages, moved = _run(sc, 1, tilt=False)
     assert any(m.startswith("applied") for m in messages), messages
+    assert set(moved) == {"bottom"}
     installed = eng.installed.for_sensor("top")
     assert _pose(eng, "top") == Pose(
         installed.position_in_robot_m, installed.orientation_in_robot_wxyz

@@ -36,7 +36,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from handover.adapters.scene.sim import reconcile_planner_with
 from handover.keys import ARM_STATE, BASE_STATE, FUSION_CALIBRATION, SENSOR_BODY, key
 from handover.msgs import ArmState, BaseState, FusedHands, Message
-from handover.perception.fusion import FusionEngine, FusionParams
+from handover.perception.fusion import CalibrationEvent, FusionEngine, FusionParams
 from handover.planning.strategy import HandoverPlanner, PlannerParams
 from handover.robot.controller import ControllerGains
 from handover.robot.loop import ArmControlLoop
@@ -385,12 +385,17 @@ def run_handover(
                     k = nxt
     arm.flush()
     result.events = events
-    result.calibration_events = [
-        (e.t_ns / 1e9, e.kind, e.sensor_id, e.message) for e in fusion.take_events()
-    ]
-    if result.calibration_events:
-        # in the run's row (sweeps): when the drift test and the refinement acted
-        upkeep = ", ".join(f"{k} {sid} {t_:.2f} s" for t_, k, sid, _ in result.calibration_events)
+    taken = fusion.take_events()
+    result.calibration_events = [(e.t_ns / 1e9, e.kind, e.sensor_id, e.message) for e in taken]
+    if taken:
+        # in the run's row (sweeps): when the drift test and the refinement acted, and on
+        # which sensor ("applied top (bottom flagged)": the tilt check moved the reference)
+        def who(e: CalibrationEvent) -> str:
+            if e.moved in (None, e.sensor_id):
+                return e.sensor_id
+            return f"{e.moved} ({e.sensor_id} flagged)"
+
+        upkeep = ", ".join(f"{e.kind} {who(e)} {e.t_ns / 1e9:.2f} s" for e in taken)
         result.detail = f"{result.detail}; calibration: {upkeep}"[:1000]
     result.counters = dict(fusion.counters) | {
         f"safety_{k_}": v for k_, v in loop.governor.counts.items() if v

@@ -152,6 +152,9 @@ class CalibrationEvent:
     #: ``proposed`` / ``applied``: the whole refined calibration.
     calibration: Calibration | None = None
     refinement: Refinement | None = None
+    #: ``proposed`` / ``applied``: the sensor it re-registers (``sensor_id``, or the reference
+    #: when the tilt check says the reference moved).
+    moved: str | None = None
 
 
 @dataclass
@@ -655,6 +658,7 @@ class FusionEngine:
                     "`handover calibrate accept` installs it)",
                     refined,
                     r,
+                    moved,
                 )
             )
             return
@@ -699,6 +703,7 @@ class FusionEngine:
                 f"{self.params.refine.blend_s:g} s",
                 refined,
                 r,
+                moved,
             )
         )
 
