@@ -57,6 +57,14 @@ LOOP_OF = {
     "handover/sensors/{sensor_id}/body": "kinect_{sensor_id}",
     "handover/fusion/hands": "fusion",
 }
+#: Keys published on a schedule of their own (not a loop's sub-rate), by service.
+PUBLISHER_OF = LOOP_OF | {"handover/fusion/calibration": "fusion"}
+#: A gap in a service's own 1 Hz health longer than this is the process stalled (the machine
+#: did not run it): its keys' rate is also taken over the time it ran. Measured in a busy
+#: suite run (stop 18): the fusion's health and its 1 Hz calibration both skipped the same
+#: three ticks (gaps of 2.0 s), 0.8 Hz of 1 over the run, 1.06 Hz over the time it ran.
+STALL_GAP_S = 1.5
+
 #: Below a loop's achieved rate a sub-rate loses ticks to its jitter: this much is allowed.
 LOOP_MARGIN = 0.7
 #: A loop whose mean rate is below this share of its settings' ``rate_hz`` is saturated.
@@ -98,6 +106,19 @@ def _loop_rates(path: Path) -> dict[str, tuple[float, float]]:
     }
 
 
+def _stalled_s(path: Path) -> dict[str, float]:
+    """Per service: the time its own health says it was not running (the part of each gap
+    between consecutive healths beyond one period, for gaps over STALL_GAP_S)."""
+    stamps: dict[str, list[int]] = defaultdict(list)
+    for rec in iter_log(path, ["handover/health/*"]):
+        stamps[codec.decode(Health, rec.data).service].append(rec.log_ns)
+    out = {}
+    for service, ts in stamps.items():
+        gaps = [(b - a) / 1e9 for a, b in itertools.pairwise(sorted(ts))]
+        out[service] = sum(g - 1.0 for g in gaps if g > STALL_GAP_S)
+    return out
+
+
 def _asked_hz(service: str) -> float:
     """The loop rate the service's default settings ask for (what ``handover up`` runs); 0
     for a service without one (the fusion steps on arriving frames)."""
@@ -117,6 +138,7 @@ def _times(path: Path) -> dict[str, list[int]]:
 def test_every_key_publishes_at_the_rate_of_the_table(up_log: Path) -> None:
     times = _times(up_log)
     loops = _loop_rates(up_log)
+    stalled = _stalled_s(up_log)
     measured: dict[str, float] = {}
     failures = []
     table: list[KeyInfo] = [k for k in KEYS if k.rate_hz is not None]
@@ -133,11 +155,15 @@ def test_every_key_publishes_at_the_rate_of_the_table(up_log: Path) -> None:
                 if len(ts) < 3:
                     continue
             assert len(ts) >= 3, (k, len(ts))
-            hz = (len(ts) - 1) / ((ts[-1] - ts[0]) / 1e9)
+            span_s = (ts[-1] - ts[0]) / 1e9
+            hz = (len(ts) - 1) / span_s
             measured[k] = hz
+            sid = k.split("/")[2] if info.pattern.startswith("handover/sensors/") else ""
+            publisher = PUBLISHER_OF.get(info.pattern, "").format(sensor_id=sid)
+            stall_s = min(stalled.get(publisher, 0.0), 0.5 * span_s)
+            hz_running = (len(ts) - 1) / (span_s - stall_s)  # over the time it ran
             lo, hi = MARGINS.get(info.pattern, DEFAULT_MARGIN)
             floor = lo * info.rate_hz
-            sid = k.split("/")[2] if info.pattern.startswith("handover/sensors/") else ""
             loop = loops.get(LOOP_OF.get(info.pattern, "").format(sensor_id=sid))
             if loop is not None:
                 loop_hz, _ = loop
@@ -146,12 +172,14 @@ def test_every_key_publishes_at_the_rate_of_the_table(up_log: Path) -> None:
                     floor = min(floor, LOOP_MARGIN * loop_hz)
                 if loop_hz < SATURATED * _asked_hz(service):
                     floor = min(floor, SATURATED_MARGIN * min(info.rate_hz, loop_hz))
-            if not floor <= hz <= hi * info.rate_hz:
+            if not (floor <= max(hz, hz_running) and hz <= hi * info.rate_hz):
                 failures.append(
                     f"{k}: {hz:.1f} Hz against {info.rate_hz:g} ({info.rate}), allowed "
                     f"{floor:.1f}-{hi * info.rate_hz:.1f}"
+                    + (f" ({hz_running:.2f} Hz over the time {publisher} ran)" if stall_s else "")
                 )
     report = "\n".join(f"{k}: {v:.1f} Hz" for k, v in sorted(measured.items()))
+    report += "\nstalled: " + ", ".join(f"{k} {v:.1f} s" for k, v in sorted(stalled.items()))
     report += "\nloops: " + ", ".join(
         f"{k} {hz:.1f} Hz ({over:.0%} overran)" for k, (hz, over) in sorted(loops.items())
     )
