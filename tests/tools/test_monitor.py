@@ -144,4 +144,15 @@ def test_monitor_shows_which_sensor_drifted_by_how_much_and_since_when(
     wait_until(
         lambda: "agrees with the reference" in mon.render(), 5, "the cleared flag at the monitor"
     )
+    # the accelerometers: which one tilted
+    from handover.perception.tilt import TiltState, tilt_gauges
+
+    tilts = (
+        TiltState("top", True, True, 2.64, None),
+        TiltState("bottom", True, False, 0.01, None),
+    )
+    pub.put(health.model_copy(update={"gauges": drift_gauges((state,)) | tilt_gauges(tilts)}))
+    wait_until(lambda: "accelerometers:" in mon.render(), 5, "the tilt line at the monitor")
+    line = next(x for x in mon.render().splitlines() if x.startswith("accelerometers"))
+    assert line == "accelerometers: bottom 0.01°, top 2.64° TILTED from their calibrated up"
     svc.close()
