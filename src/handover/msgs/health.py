@@ -106,6 +106,11 @@ HEALTH_GAUGES: dict[str, tuple[str, str]] = {
     "delivery_error_m": ("planner", "largest desired-current gripper distance"),
     "frames": ("kinect_<id>", "frames published"),
     "body_fraction": ("kinect_<id>", "fraction of them with a body"),
+    "source_<what>": (
+        "kinect_<id>",
+        "the frame source's own counters; the live Kinect: captures, captures_dropped, "
+        "captures_without_depth, skeletons_failed, bodies_rejected, imu_samples, imu_errors",
+    ),
     "queue_bytes": ("recorder", "bytes waiting for the writer"),
     "queue_capacity_bytes": ("recorder", "the queue's bound"),
     "peak_queue_bytes": ("recorder", "the most the queue held"),
