@@ -27,8 +27,11 @@ the people in view (:mod:`handover.perception.refine`) and either proposed (a re
 installed file) or applied, blended in over a second. A flagged sensor is named in
 ``FusedHands.calibration_drift`` (the planner holds delivery) until the flag clears or an
 applied refinement resolves it; a drift window taken wholly after that refinement that still
-disagrees beyond the flag threshold makes it unresolved again (``contradicted``). The
-installed calibration (``FusionEngine.installed``) is never changed here.
+disagrees beyond the flag threshold makes it unresolved again (``contradicted``). Which
+sensor a refinement re-registers comes from each sensor's accelerometer
+(:mod:`handover.perception.tilt`, ``FusionParams.tilt``): the reference, when it alone tilted;
+otherwise the flagged sensor. The installed calibration (``FusionEngine.installed``) is never
+changed here.
 """
 
 from __future__ import annotations
