@@ -66,6 +66,11 @@ def _pose(eng: FusionEngine, sensor: str) -> Pose:
     return Pose(c.position_in_robot_m, c.orientation_in_robot_wxyz)
 
 
+def _same(a: Pose, b: Pose) -> bool:
+    """Equal up to the blend's float rounding."""
+    return a.distance_to_m(b) < 1e-9 and a.angle_to_rad(b) < 1e-7
+
+
 def _error_ahead_m(a: Pose, b: Pose) -> float:
     return float(np.linalg.norm(a.apply(AHEAD) - b.apply(AHEAD)))
 
@@ -99,6 +104,57 @@ def test_the_knocked_sensor_is_the_one_refined(knocked: str, other: str) -> None
     assert np.degrees(after.angle_to_rad(true)) < 1.5
     # the refined sensor's recorded up is its accelerometer's now: no tilt left
     assert not any(st.tilted for st in eng.tilt_states())
+    assert all(st.decided for st in eng.tilt_states())
+    # the fusion maps the knocked sensor with the refined pose (the blend moved that one)
+    assert _same(eng._fronts[eng._index[knocked]].robot_T_camera, after)
+
+
+def test_after_the_reference_is_re_registered_the_other_sensor_is_still_watched() -> None:
+    """The top knocked at 10 s and re-registered onto the bottom; then the bottom shifted 5 cm
+    (no tilt) at 28 s: the re-registered pair keeps the refinement's tight promise, so the
+    second knock is flagged and the bottom refined (a review found the pair's promise
+    inflated by the re-registration, and this knock never flagged)."""
+    sc = load_scenario("default")
+    first = SensorMoveSpec(
+        at_s=10.0, translation_m=(0.05, 0, 0), rotation_deg=(0, 0, 3.0), random_direction=True
+    )
+    second = SensorMoveSpec(at_s=28.0, translation_m=(0.0, 0.05, 0.0))
+    sens = [
+        s.model_copy(update={"moves": (first,) if s.sensor_id == "top" else (second,)})
+        for s in sc.sensors
+    ]
+    sc = sc.model_copy(update={"sensors": tuple(sens)})
+    frames = simulate_tracking_session(sc, 2, 60.0)
+    cal = build_sim_calibration(sc, World(sc, 1, 2).rng_calibration)
+    eng = FusionEngine(
+        sc.sensor_ids, cal, FusionParams(method="weighted", refine=RefineParams(mode="apply"))
+    )
+    rows = sorted((f.host_time_ns, sid, f) for sid, fs in frames.items() for f in fs)
+    t0 = rows[0][0]
+    events: list[tuple[float, str, str | None]] = []
+    for t, _, f in rows:
+        eng.on_frame(f, t + 2_000_000)
+        events += [((e.t_ns - t0) / 1e9, e.kind, e.moved) for e in eng.take_events()]
+    early = [m for t, k, m in events if k == "applied" and t < 28.0]
+    late = [m for t, k, m in events if k == "applied" and t >= 28.0]
+    assert early and set(early) == {"top"}, events
+    assert any(k == "flagged" and t >= 28.0 for t, k, _ in events), events
+    assert late and set(late) == {"bottom"}, events
+    # what the fusion maps with is the calibration in use (the blends ended on it)
+    for sid in ("top", "bottom"):
+        front = eng._fronts[eng._index[sid]].robot_T_camera
+        assert _same(front, _pose(eng, sid)), (sid, front, _pose(eng, sid))
+    for sid in ("top", "bottom"):
+        true = _true_mount_at(sc, 2, sid, 60.0)
+        assert _error_ahead_m(_pose(eng, sid), true) < 0.04, (sid, events)
+
+
+def _true_mount_at(sc: Scenario, seed: int, sensor: str, t_s: float) -> Pose:
+    i = sc.sensor_ids.index(sensor)
+    w = World(sc, 1, seed)
+    m = SensorModel(sc.sensors[i], w.sensor_rngs[i], sc.receiver.hand_radius_m, w.move_rngs[i])
+    R, p = m.mount_at(t_s)
+    return Pose.from_rotation(p, R)
 
 
 def test_without_accelerometers_the_reference_knock_moves_the_wrong_sensor() -> None:

@@ -435,16 +435,43 @@ class FusionEngine:
         """The tilt check's verdict on each sensor (empty when it is off)."""
         return self._tilt.states() if self._tilt is not None else ()
 
-    def _moved_sensor(self, sensor_id: str) -> tuple[str, str]:
+    def _tilt_verdicts(self, sensor_id: str, since_ns: int) -> tuple[TiltState, TiltState] | None:
+        """The reference's and ``sensor_id``'s tilt verdicts if both come from readings all
+        taken after ``since_ns`` (the flag); None otherwise (an older verdict may predate the
+        knock)."""
+        if self._tilt is None:
+            return None
+        r = self._tilt.state(self.calibration.reference_sensor)
+        o = self._tilt.state(sensor_id)
+        fresh = all(
+            st.decided and st.window_start_ns is not None and st.window_start_ns >= since_ns
+            for st in (r, o)
+        )
+        return (r, o) if fresh else None
+
+    def _awaiting_tilt(self, sensor_id: str, since_ns: int, now_ns: int) -> bool:
+        """Whether a refinement should wait for the tilt check: both sensors are checked (a
+        recorded up and readings), no verdict after the flag yet, and not waited too long."""
+        if self._tilt is None or self._tilt_verdicts(sensor_id, since_ns) is not None:
+            return False
+        ref = self.calibration.reference_sensor
+        checked = all(
+            self.calibration.for_sensor(s).up_in_camera is not None
+            and self._tilt.state(s).up_in_camera is not None
+            for s in (ref, sensor_id)
+        )
+        return checked and now_ns - since_ns < self.params.tilt.max_wait_s * 1e9
+
+    def _moved_sensor(self, sensor_id: str, since_ns: int) -> tuple[str, str]:
         """Which sensor a refinement of ``sensor_id`` against the reference moves, and why.
         The reference only when its accelerometer says it tilted and the other's says it did
-        not (both decided); otherwise ``sensor_id``, as without accelerometers."""
+        not, both from readings after the flag; otherwise ``sensor_id``, as without
+        accelerometers."""
         ref = self.calibration.reference_sensor
-        if self._tilt is None:
+        verdicts = self._tilt_verdicts(sensor_id, since_ns)
+        if verdicts is None:
             return sensor_id, ""
-        r, o = self._tilt.state(ref), self._tilt.state(sensor_id)
-        if not (r.decided and o.decided):
-            return sensor_id, ""
+        r, o = verdicts
         why = (
             f"accelerometers: {ref} turned {r.angle_deg:.2f}°, {sensor_id} "
             f"{o.angle_deg:.2f}° from their calibrated up"
@@ -520,6 +547,8 @@ class FusionEngine:
                 continue
             if now_ns < max(episode + rp.min_data_s * 1e9, self._next_try_ns.get(sid, 0)):
                 continue
+            if sid not in self._moved and self._awaiting_tilt(sid, episode, now_ns):
+                continue  # which sensor moved is about to be known
             period = rp.polish_period_s if applied is not None else rp.period_s
             self._next_try_ns[sid] = now_ns + int(period * 1e9)
             self._try_refinement(sid, episode, now_ns, full)
@@ -616,7 +645,7 @@ class FusionEngine:
         if sensor_id in self._moved:
             moved, why = self._moved[sensor_id], "as earlier in this episode"
         else:
-            moved, why = self._moved_sensor(sensor_id)
+            moved, why = self._moved_sensor(sensor_id, since_ns)
         summary = (
             f"{sensor_id} refined against {ref_id} from {r.n_points} joint pairs "
             f"({r.n_rejected} rejected): camera moved {r.moved_m * 100:.1f} cm, turned "
@@ -649,7 +678,7 @@ class FusionEngine:
         if rp.mode == "propose" and not (on_target or full):
             return  # nothing is in use meanwhile: propose the best the frames allow
         self._refinements += 1
-        refined = self._refined_calibration(sensor_id, r, robot_T_ref, now_ns, moved)
+        refined = self._refined_calibration(sensor_id, r, robot_T_ref, now_ns, moved, since_ns)
         if rp.mode == "propose":
             self._proposed.add(sensor_id)
             self._events.append(
@@ -711,12 +740,19 @@ class FusionEngine:
         )
 
     def _refined_calibration(
-        self, sensor_id: str, r: Refinement, robot_T_ref: Pose, now_ns: int, moved: str
+        self,
+        sensor_id: str,
+        r: Refinement,
+        robot_T_ref: Pose,
+        now_ns: int,
+        moved: str,
+        since_ns: int,
     ) -> Calibration:
         """The calibration with ``moved`` re-registered: ``sensor_id`` onto the reference
         (``robot_T_ref · ref_T_other``), or the reference onto ``sensor_id``, whose own pose
-        in the robot frame then stands (``robot_T_other · ref_T_other⁻¹``). The moved
-        sensor's recorded up becomes what its accelerometer reads now."""
+        in the robot frame then stands (``robot_T_other · ref_T_other⁻¹``). Either way the
+        pair's relative promise is the refinement's. The moved sensor's recorded up becomes
+        what its accelerometer reads now, if that reading is from after the flag."""
         cal = self.calibration
         ref_id = cal.reference_sensor
         relative = build_calibration_uncertainty(r.reference_T_other, r.covariance)
@@ -724,26 +760,23 @@ class FusionEngine:
         up = old.up_in_camera
         if self._tilt is not None:
             st = self._tilt.state(moved)
-            up = st.up_in_camera if st.up_in_camera is not None else up
+            if st.window_start_ns is not None and st.window_start_ns >= since_ns:
+                up = st.up_in_camera
+        entries = {}
         if moved == sensor_id:
             pose = robot_T_ref.compose(r.reference_T_other)
             offset = int(r.time_offset_ns) + int(cal.for_sensor(ref_id).time_offset_ns)
-            uncertainty = relative
+            uncertainty: CalibrationUncertainty | None = relative
         else:
             other = cal.for_sensor(sensor_id)
             pose = _pose_of(other).compose(r.reference_T_other.inverse())
             offset = int(old.time_offset_ns)  # the clocks did not move with the mount
-            # against the robot: the chain robot → old reference → other → new reference,
-            # its promises and the refinement's in quadrature
-            parts = [u for u in (old.uncertainty, other.uncertainty) if u is not None]
-            rot2 = relative.rotation_sigma_rad**2 + sum(u.rotation_sigma_rad**2 for u in parts)
-            tr2 = relative.translation_sigma_m**2 + sum(u.translation_sigma_m**2 for u in parts)
-            uncertainty = CalibrationUncertainty(
-                relative_to="robot",
-                rotation_sigma_rad=math.sqrt(rot2),
-                translation_sigma_m=math.sqrt(tr2),
-            )
-        entry = SensorCalibration(
+            # The reference now stands on the other's installed pose in the robot frame, so
+            # it promises what that did (from the installed file: no build-up over polishes),
+            # and the pair's relative promise is the refinement's, as when the other moves.
+            uncertainty = self._installed_robot_promise(sensor_id)
+            entries[sensor_id] = other.model_copy(update={"uncertainty": relative})
+        entries[moved] = SensorCalibration(
             sensor_id=moved,
             position_in_robot_m=pose.translation_m,
             orientation_in_robot_wxyz=pose.wxyz,
@@ -761,9 +794,25 @@ class FusionEngine:
             calibration_id=base_id[: 64 - len(suffix)] + suffix,
             created_ns=max(now_ns, 0),
             reference_sensor=ref_id,
-            sensors=tuple(entry if c.sensor_id == moved else c for c in cal.sensors),
+            sensors=tuple(entries.get(c.sensor_id, c) for c in cal.sensors),
             note=f"online refinement of {moved} in {base_id}",
             refined_from=base_id,
+        )
+
+    def _installed_robot_promise(self, sensor_id: str) -> CalibrationUncertainty | None:
+        """What the installed calibration promises about ``sensor_id`` against the robot: its
+        own promise, composed through the reference's when it is relative to the reference."""
+        inst = self.installed
+        own = inst.for_sensor(sensor_id).uncertainty
+        if own is None or own.relative_to == "robot":
+            return own
+        ref = inst.for_sensor(inst.reference_sensor).uncertainty
+        if ref is None:
+            return own.model_copy(update={"relative_to": "robot"})
+        return CalibrationUncertainty(
+            relative_to="robot",
+            rotation_sigma_rad=math.hypot(own.rotation_sigma_rad, ref.rotation_sigma_rad),
+            translation_sigma_m=math.hypot(own.translation_sigma_m, ref.translation_sigma_m),
         )
 
     # -- input -----------------------------------------------------------------------------

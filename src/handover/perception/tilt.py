@@ -54,6 +54,10 @@ class TiltParams(BaseModel):
     allowance_deg: float = Field(default=0.25, gt=0.0, le=20.0)
     #: The window is evaluated at most this often (Hz of sensor time).
     evaluate_hz: float = Field(default=10.0, gt=0.0, le=1000.0)
+    #: A refinement waits this long after its flag for a verdict from readings all taken
+    #: after the flag (the knock's jolt makes windows unsteady for a while), then goes ahead
+    #: without one (s).
+    max_wait_s: float = Field(default=6.0, ge=0.0, le=60.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,6 +73,9 @@ class TiltState:
     angle_deg: float
     #: The last steady window's mean up direction (unit, camera frame), None before one.
     up_in_camera: FloatArray | None
+    #: Aligned time of the oldest reading of the window behind the verdict and ``up_in_camera``
+    #: (ns; None before one): a verdict about a knock must come from readings after it.
+    window_start_ns: int | None = None
 
 
 class _Sensor:
@@ -80,6 +87,7 @@ class _Sensor:
         self.tilted = False
         self.angle_deg = 0.0
         self.up: FloatArray | None = None
+        self.window_start_ns: int | None = None
         self.next_eval_ns = 0
 
     def state(self) -> TiltState:
@@ -89,6 +97,7 @@ class _Sensor:
             self.tilted,
             self.angle_deg,
             None if self.up is None else self.up.copy(),
+            self.window_start_ns,
         )
 
 
@@ -149,6 +158,7 @@ class TiltMonitor:
         if math.sqrt(float(np.mean(spread**2))) > self.p.steady_deg:
             return
         s.up = mean
+        s.window_start_ns = s.readings[0][0]
         if s.reference is None:
             return
         s.angle_deg = float(np.degrees(np.arccos(np.clip(float(mean @ s.reference), -1.0, 1.0))))
