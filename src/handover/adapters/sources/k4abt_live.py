@@ -24,8 +24,10 @@ real ``pykinect_azure`` with its native functions faked, see there):
   running), its samples drained with a timeout of 0 at every poll, and each body frame gets
   the mean of the samples up to its device time since the previous frame, rotated into the
   depth camera frame by the device's own ``ACCEL → DEPTH`` extrinsics
-  (``BodyFrame.accel_in_camera_mps2``, for the fusion's tilt check). An IMU that fails is
-  counted (``imu_errors``) and left off; body tracking goes on.
+  (``BodyFrame.accel_in_camera_mps2``, for the fusion's tilt check). An IMU that fails while
+  running is counted (``imu_errors``) and left off, and body tracking goes on; one that fails
+  to start stops the source with the SDK's line, as a camera that fails to start does
+  (``imu = false`` runs without it).
 
 **Time base.** ``sensor_time_ns`` is the SDK's device timestamp (µs on the sensor's own clock,
 centre of the depth exposure, as ``k4abt_frame_get_device_timestamp_usec`` returns it) × 1000.
