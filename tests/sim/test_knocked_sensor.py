@@ -170,3 +170,22 @@ def test_without_accelerometers_the_reference_knock_moves_the_wrong_sensor() -> 
     )
     true_bottom = _true_mount(sc, 1, "bottom")  # bottom never moved
     assert _error_ahead_m(_pose(eng, "bottom"), true_bottom) > 0.05
+
+
+def test_a_hard_knock_saturates_the_accelerometer_within_the_message_bounds() -> None:
+    """A 30 cm jump between two 30 Hz frames is ~270 m/s² by finite differences: the reading
+    saturates at the part's ±16 g, and the frame stays a valid BodyFrame."""
+    sc = load_scenario("default")
+    spec = sc.sensors[0]
+    m = SensorModel(spec, np.random.default_rng(0), sc.receiver.hand_radius_m)
+    still = Pose(np.zeros(3), np.array([1.0, 0, 0, 0]))
+    jumped = Pose(np.array([0.3, 0.0, 0.0]), np.array([1.0, 0, 0, 0]))
+    readings = [
+        m._accelerometer(k / 30.0, 1 / 30.0, p) for k, p in enumerate((still, still, jumped))
+    ]
+    assert readings[1] is not None and abs(float(np.linalg.norm(readings[1])) - 9.81) < 0.05
+    hard = readings[2]
+    assert hard is not None and np.abs(hard).max() == pytest.approx(16 * 9.80665)
+    from handover.msgs import BodyFrame
+
+    BodyFrame(sensor_id="top", seq=1, sensor_time_ns=1, host_time_ns=1, accel_in_camera_mps2=hard)

@@ -252,6 +252,8 @@ class ImuSpec(_Spec):
     accel_noise_density_ug: NonNeg = 90.0
     #: Output data rate (Hz): the samples averaged into one frame's reading.
     rate_hz: Pos = 1600.0
+    #: Full scale (g): readings saturate there (the LSM6DSM's widest range, ±16 g).
+    full_scale_g: Pos = 16.0
 
 
 class SensorSpec(_Spec):

@@ -476,9 +476,9 @@ class SensorModel:
         force_world = accel + np.array([0.0, 0.0, STANDARD_GRAVITY_MPS2])
         sigma = imu.accel_noise_density_ug * 1e-6 * STANDARD_GRAVITY_MPS2
         sigma *= np.sqrt(imu.rate_hz / 2.0) / np.sqrt(max(imu.rate_hz * max(dt, 1e-6), 1.0))
-        return np.asarray(
-            pose.rotation.T @ force_world + self._imu_rng.normal(0.0, sigma, 3), dtype=np.float64
-        )
+        reading = pose.rotation.T @ force_world + self._imu_rng.normal(0.0, sigma, 3)
+        full_scale = imu.full_scale_g * STANDARD_GRAVITY_MPS2  # a knock's jolt saturates it
+        return np.asarray(np.clip(reading, -full_scale, full_scale), dtype=np.float64)
 
     def _advance_smooth(self, dt: float) -> None:
         a = np.exp(-dt / (self._corr_tau / 3.0))[:, None]
