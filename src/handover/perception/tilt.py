@@ -151,11 +151,8 @@ class TiltMonitor:
         norms = np.linalg.norm(a, axis=1)
         if np.any(np.abs(norms - STANDARD_GRAVITY_MPS2) > self.p.static_tolerance_mps2):
             return  # not at rest: the last verdict stands
-        dirs = a / norms[:, None]
-        mean = dirs.mean(axis=0)
-        mean /= np.linalg.norm(mean)
-        spread = np.degrees(np.arccos(np.clip(dirs @ mean, -1.0, 1.0)))
-        if math.sqrt(float(np.mean(spread**2))) > self.p.steady_deg:
+        mean, spread_deg = _mean_direction(a)
+        if spread_deg > self.p.steady_deg:
             return
         s.up = mean
         s.window_start_ns = s.readings[0][0]
@@ -164,6 +161,15 @@ class TiltMonitor:
         s.angle_deg = float(np.degrees(np.arccos(np.clip(float(mean @ s.reference), -1.0, 1.0))))
         s.decided = True
         s.tilted = s.angle_deg > self.p.allowance_deg
+
+
+def _mean_direction(readings: FloatArray) -> tuple[FloatArray, float]:
+    """The unit mean of the readings' directions and their RMS angle about it (degrees)."""
+    dirs = readings / np.linalg.norm(readings, axis=1)[:, None]
+    mean = dirs.mean(axis=0)
+    mean /= np.linalg.norm(mean)
+    spread = np.degrees(np.arccos(np.clip(dirs @ mean, -1.0, 1.0)))
+    return mean, math.sqrt(float(np.mean(spread**2)))
 
 
 def build_up_in_camera(
@@ -181,11 +187,8 @@ def build_up_in_camera(
     a = a[np.abs(norms - STANDARD_GRAVITY_MPS2) <= p.static_tolerance_mps2]
     if len(a) < p.min_frames:
         return None, len(a), 0.0
-    dirs = a / np.linalg.norm(a, axis=1)[:, None]
-    mean = dirs.mean(axis=0)
-    mean /= np.linalg.norm(mean)
-    spread = np.degrees(np.arccos(np.clip(dirs @ mean, -1.0, 1.0)))
-    return mean, len(a), float(math.sqrt(float(np.mean(spread**2))))
+    mean, spread_deg = _mean_direction(a)
+    return mean, len(a), spread_deg
 
 
 def tilt_gauges(states: tuple[TiltState, ...]) -> dict[str, float]:
