@@ -298,7 +298,12 @@ def test_without_the_extension_the_python_step_runs_and_says_so_once(
     monkeypatch.setitem(sys.modules, "handover._fastarm", None)
     # `from handover import _fastarm` takes the package's attribute first
     monkeypatch.delattr(handover, "_fastarm", raising=False)
-    for name, value in (("_loaded", False), ("_warned", False), ("_extension", None)):
+    for name, value in (
+        ("_loaded", False),
+        ("_warned", False),
+        ("_extension", None),
+        ("_error", None),
+    ):
         monkeypatch.setattr(fast_arm, name, value)
     q0, _ = solve_pickup_q(model)
     assert "cannot be imported" in (fast_arm.compiled_step_error() or "")

@@ -7,6 +7,9 @@ little-endian bytes (see :mod:`handover.codec`), in JSON they are nested lists.
 
 from __future__ import annotations
 
+import copy
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Annotated, Any, ClassVar, Literal, Self
 
@@ -285,7 +288,27 @@ class Message(BaseModel):
                 a = np.array(v, dtype=spec.np_dtype)  # a private copy
                 a.flags.writeable = False
                 fields[name] = a
-        return cls.model_construct(**fields)  # type: ignore[return-value]
+        plan = _TRUSTED_PLANS.get(cls)
+        if plan is None:
+            plan = _TRUSTED_PLANS[cls] = _trusted_plan(cls)
+        if plan is False:
+            return cls.model_construct(**fields)  # type: ignore[return-value]
+        # what model_construct does for a class without aliases, post-init or private
+        # attributes, without its per-field bookkeeping (~10 µs a message in the simulation)
+        values: dict[str, Any] = {}
+        for name, default, factory in plan:
+            if name in fields:
+                values[name] = fields[name]
+            elif factory is not None:
+                values[name] = factory()
+            elif default is not _REQUIRED:
+                values[name] = default
+        m = _NEW(cls)
+        _SET_DICT(m, values)
+        _SET_FIELDS_SET(m, set(fields).intersection(values))
+        _SET_EXTRA(m, None)
+        _SET_PRIVATE(m, None)
+        return m
 
 
 def _mentions_message(annotation: Any) -> bool:
@@ -302,3 +325,39 @@ def _optional_array_spec(annotation: Any) -> ArraySpec | None:
             if isinstance(m, ArraySpec):
                 return m
     return None
+
+
+_REQUIRED = object()
+_IMMUTABLE = (type(None), bool, int, float, complex, str, bytes)
+_Plan = tuple[tuple[str, Any, Callable[[], Any] | None], ...]
+_TRUSTED_PLANS: dict[type[Message], _Plan | Literal[False]] = {}
+_NEW = object.__new__
+_SET_DICT = BaseModel.__dict__["__dict__"].__set__
+_SET_FIELDS_SET = BaseModel.__dict__["__pydantic_fields_set__"].__set__
+_SET_EXTRA = BaseModel.__dict__["__pydantic_extra__"].__set__
+_SET_PRIVATE = BaseModel.__dict__["__pydantic_private__"].__set__
+
+
+def _trusted_plan(cls: type[Message]) -> _Plan | Literal[False]:
+    """(field, default or _REQUIRED, default factory) in field order, or False when
+    ``model_construct`` does more for ``cls`` than fill defaults (aliases, factories that take
+    the data, post-init, private attributes, extra allowed): then ``trusted`` calls it."""
+    if (
+        cls.__pydantic_post_init__
+        or cls.__private_attributes__
+        or cls.model_config.get("extra") == "allow"
+        or cls.__pydantic_root_model__
+    ):
+        return False
+    plan: list[tuple[str, Any, Callable[[], Any] | None]] = []
+    for name, info in cls.model_fields.items():
+        if info.alias is not None or info.validation_alias is not None:
+            return False
+        if info.default_factory is not None and info.default_factory_takes_validated_data:
+            return False
+        factory = info.default_factory
+        default = _REQUIRED if info.is_required() else info.default
+        if factory is None and default is not _REQUIRED and type(default) not in _IMMUTABLE:
+            factory = functools.partial(copy.deepcopy, default)  # as model_construct copies it
+        plan.append((name, default, factory))  # type: ignore[arg-type]
+    return tuple(plan)

@@ -43,6 +43,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from functools import cache
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
@@ -124,11 +125,23 @@ class DriftParams(BaseModel):
 
     @property
     def flag_threshold(self) -> float:
-        return float(chi2.isf(self.alpha, _DOF))
+        return _chi2_isf(self.alpha)
 
     @property
     def clear_threshold(self) -> float:
-        return float(chi2.ppf(self.clear_quantile, _DOF))
+        return _chi2_ppf(self.clear_quantile)
+
+
+# scipy's distributions validate and broadcast on every call (~0.2 ms); the test asks for the
+# same few quantiles at every frame
+@cache
+def _chi2_isf(p: float) -> float:
+    return float(chi2.isf(p, _DOF))
+
+
+@cache
+def _chi2_ppf(p: float) -> float:
+    return float(chi2.ppf(p, _DOF))
 
 
 @dataclass(frozen=True, slots=True)

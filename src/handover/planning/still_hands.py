@@ -18,8 +18,6 @@ location has settled. Pure: positions and times in, no clock.
 from __future__ import annotations
 
 import math
-from collections import deque
-from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -41,26 +39,23 @@ class StillHandsParams(BaseModel):
     max_average_s: float = Field(default=3.0, gt=0.0)
 
 
-@dataclass
-class _Sample:
-    t_s: float
-    left: F
-    right: F
-
-
 class StillHands:
     """Running estimate of the hands' location and speed (module docstring)."""
 
     def __init__(self, params: StillHandsParams) -> None:
         self.p = params
-        self._buf: deque[_Sample] = deque()
+        # the samples of the last max(trend_window_s, max_average_s), oldest first, in rows
+        # [_lo, _hi) of growable arrays: the windows are then slices, not lists to rebuild
+        self._t = np.empty(256)
+        self._xyz = np.empty((256, 3, 3))  # left, right, their centre
+        self._lo = self._hi = 0
         self._still_since_s: float | None = None
         self.speed_m_s = math.inf
         self.left_m: F | None = None
         self.right_m: F | None = None
 
     def reset(self) -> None:
-        self._buf.clear()
+        self._lo = self._hi = 0
         self._still_since_s = None
         self.speed_m_s = math.inf
         self.left_m = self.right_m = None
@@ -73,13 +68,33 @@ class StillHands:
         """How long the hands have been still (0 while they move)."""
         return 0.0 if self._still_since_s is None else t_s - self._still_since_s
 
+    def _append(self, t_s: float, left: F, right: F) -> None:
+        if self._hi == len(self._t):
+            n = self._hi - self._lo
+            if n * 2 > len(self._t):  # more than half full: grow, else move to the front
+                self._t = np.concatenate([self._t, np.empty(len(self._t))])
+                self._xyz = np.concatenate([self._xyz, np.empty_like(self._xyz)])
+            self._t[:n] = self._t[self._lo : self._hi]
+            self._xyz[:n] = self._xyz[self._lo : self._hi]
+            self._lo, self._hi = 0, n
+        i = self._hi
+        self._t[i] = t_s
+        self._xyz[i, 0] = left
+        self._xyz[i, 1] = right
+        self._xyz[i, 2] = 0.5 * (left + right)
+        self._hi += 1
+
+    def _first(self, keep: NDArray[np.bool_]) -> int:
+        """Index of the first kept sample of the buffer; ``keep`` is a suffix mask over it
+        (times ascend)."""
+        return self._lo + (int(np.argmax(keep)) if keep.any() else len(keep))
+
     def update(self, t_s: float, left_m: F, right_m: F) -> None:
-        if self._buf and t_s <= self._buf[-1].t_s:
+        if self._hi > self._lo and t_s <= self._t[self._hi - 1]:
             return  # not newer: nothing to add
-        self._buf.append(_Sample(t_s, np.asarray(left_m, float), np.asarray(right_m, float)))
+        self._append(t_s, np.asarray(left_m, float), np.asarray(right_m, float))
         horizon = max(self.p.trend_window_s, self.p.max_average_s)
-        while self._buf and t_s - self._buf[0].t_s > horizon:
-            self._buf.popleft()
+        self._lo = self._first(~(t_s - self._t[self._lo : self._hi] > horizon))
         self.speed_m_s = self._trend_speed(t_s)
         if self.speed_m_s <= self.p.still_speed_m_s:
             if self._still_since_s is None:
@@ -87,20 +102,22 @@ class StillHands:
                 self._still_since_s = t_s
         else:
             self._still_since_s = None
+        last = self._xyz[self._hi - 1]
         if self._still_since_s is None:
-            self.left_m, self.right_m = self._buf[-1].left, self._buf[-1].right
+            self.left_m, self.right_m = last[0].copy(), last[1].copy()
             return
         start = max(self._still_since_s, t_s - self.p.max_average_s)
-        window = [s for s in self._buf if s.t_s >= start]
-        self.left_m = np.mean([s.left for s in window], axis=0)
-        self.right_m = np.mean([s.right for s in window], axis=0)
+        i = self._first(self._t[self._lo : self._hi] >= start)
+        self.left_m = np.mean(self._xyz[i : self._hi, 0], axis=0)
+        self.right_m = np.mean(self._xyz[i : self._hi, 1], axis=0)
 
     def _trend_speed(self, t_s: float) -> float:
-        pts = [s for s in self._buf if t_s - s.t_s <= self.p.trend_window_s]
-        if len(pts) < 3 or pts[-1].t_s - pts[0].t_s < 0.5 * self.p.trend_window_s:
+        i = self._first(t_s - self._t[self._lo : self._hi] <= self.p.trend_window_s)
+        n = self._hi - i
+        if n < 3 or self._t[self._hi - 1] - self._t[i] < 0.5 * self.p.trend_window_s:
             return math.inf  # too little history to call the hands still
-        t = np.array([s.t_s for s in pts])
-        c = np.array([0.5 * (s.left + s.right) for s in pts])
+        t = self._t[i : self._hi].copy()
+        c = self._xyz[i : self._hi, 2].copy()
         t = t - t.mean()
         slope = (t[:, None] * (c - c.mean(axis=0))).sum(axis=0) / float(np.dot(t, t))
         return float(np.linalg.norm(slope))

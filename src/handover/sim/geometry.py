@@ -128,8 +128,9 @@ def segment_box_hits(
         inv = 1.0 / u_local
         t1 = (-boxes.half_extent[:, None, :] - o_local[:, None, :]) * inv
         t2 = (boxes.half_extent[:, None, :] - o_local[:, None, :]) * inv
-    t1 = np.nan_to_num(t1, nan=-np.inf)
-    t2 = np.nan_to_num(t2, nan=np.inf)
+    # 0 · inf (the origin on a slab's face, the ray along it): the slab does not bound it
+    t1[np.isnan(t1)] = -np.inf
+    t2[np.isnan(t2)] = np.inf
     tmin = np.minimum(t1, t2).max(axis=2)  # (B,R)
     tmax = np.maximum(t1, t2).min(axis=2)
     hit = (tmax >= np.maximum(tmin, 0.0)) & (tmin <= Lm[None, :])

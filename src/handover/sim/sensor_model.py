@@ -193,6 +193,10 @@ class SensorModel:
         self.base_R_cam = camera_rotation_in_base(spec.pitch_deg, spec.yaw_deg)
         self.base_p_cam = np.array(spec.position_in_robot_m, dtype=np.float64)
         self._mounts = _build_mounts(spec, self.base_R_cam, self.base_p_cam, move_rng)
+        for a in (self.base_R_cam, self.base_p_cam, *(m for _, *rp in self._mounts for m in rp)):
+            a.flags.writeable = False  # fixed mounts: pose_in_world's cache keys on them
+        self._pose_cache: tuple[tuple[float, ...], Pose] | None = None
+        self._q_cam_world: tuple[Pose, FloatArray] | None = None
         # Per-joint noise parameters: the hands' class where the spec has one.
         hands = n.hands or n
         is_hand = np.zeros(NUM_JOINTS, dtype=bool)
@@ -282,9 +286,15 @@ class SensorModel:
         """``world_T_camera`` for the mobile base at ``base_pose`` (x, y, yaw), at simulated
         time ``t_s`` (None: the sensor as mounted, before any move)."""
         x, y, yaw = base_pose
-        Rz = Rotation.from_euler("z", yaw).as_matrix()
         R, p = self.mount_at(t_s)
-        return Pose.from_rotation(np.array([x, y, base_height_m]) + Rz @ p, Rz @ R)
+        # the base stands still for most of a run: the same inputs give the same pose
+        key = (float(x), float(y), float(yaw), float(base_height_m), id(R), id(p))
+        if self._pose_cache is not None and self._pose_cache[0] == key:
+            return self._pose_cache[1]
+        Rz = Rotation.from_euler("z", yaw).as_matrix()
+        pose = Pose.from_rotation(np.array([x, y, base_height_m]) + Rz @ p, Rz @ R)
+        self._pose_cache = (key, pose)
+        return pose
 
     # -- visibility ---------------------------------------------------------------------------
     def _targets(self, pose: Pose, joints_world: FloatArray) -> FloatArray:
@@ -449,7 +459,9 @@ class SensorModel:
         if tk.spurious_low_fraction > 0.0:
             conf[self._spurious_low_mask(dt)] = int(Confidence.LOW)
         # orientations: world → camera
-        q_cam_world = matrices_to_wxyz(pose.rotation.T[None])[0]
+        if self._q_cam_world is None or self._q_cam_world[0] is not pose:
+            self._q_cam_world = (pose, matrices_to_wxyz(pose.rotation.T[None])[0])
+        q_cam_world = self._q_cam_world[1]  # pose_in_world hands the same pose while still
         q_wxyz = quaternion_multiply_wxyz(q_cam_world[None, :], orient_world)
         body_msg = Body.trusted(
             body_id=1,

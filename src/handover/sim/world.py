@@ -58,11 +58,24 @@ def arm_segments_in_robot(model: DualArmModel, data: object, q: FloatArray) -> F
     """(K, 2, 3) link segments in the robot frame for configuration ``q``."""
     pm = model.pin_model
     pin.framesForwardKinematics(pm, data, q)
-    segs: list[tuple[FloatArray, FloatArray]] = []
-    for frames in ARM_LINK_FRAMES.values():
-        pts = [np.asarray(data.oMf[pm.getFrameId(f)].translation) for f in frames]  # type: ignore[attr-defined]
-        segs.extend((pts[i], pts[i + 1]) for i in range(len(pts) - 1))
-    return np.array(segs)
+    oMf = data.oMf  # type: ignore[attr-defined]
+    segs: list[FloatArray] = []
+    for ids in _link_frame_ids(pm):
+        pts = np.array([oMf[i].translation for i in ids])
+        segs.append(np.stack([pts[:-1], pts[1:]], axis=1))
+    return np.concatenate(segs)
+
+
+_FRAME_IDS: list[tuple[object, tuple[tuple[int, ...], ...]]] = []  # the newest model's only
+
+
+def _link_frame_ids(pm: pin.Model) -> tuple[tuple[int, ...], ...]:
+    """``ARM_LINK_FRAMES``' frame ids in ``pm``, looked up once per model (by name they cost
+    more than the kinematics). One model is kept: a run builds its own."""
+    if not _FRAME_IDS or _FRAME_IDS[0][0] is not pm:
+        ids = tuple(tuple(pm.getFrameId(f) for f in fr) for fr in ARM_LINK_FRAMES.values())
+        _FRAME_IDS[:] = [(pm, ids)]
+    return _FRAME_IDS[0][1]
 
 
 def box_pose_from_grippers(
@@ -194,6 +207,7 @@ class World:
     def __init__(self, scenario: Scenario, experiment: int, seed: int) -> None:
         self.sc = scenario
         self.experiment = experiment
+        self._robot_pose: tuple[tuple[float, ...], Pose] | None = None  # robot_pose_in_world's
         self.seed = seed
         self.rng_receiver = sim_stream(seed, "receiver")
         self.rng_timing = sim_stream(seed, "timing")
@@ -242,9 +256,14 @@ class World:
     def robot_pose_in_world(self) -> Pose:
         """``world_T_robot``: the mobile base's frame at its current pose and height."""
         x, y, yaw = self.base.pose
+        key = (float(x), float(y), float(yaw), float(self.base_height_m))
+        if self._robot_pose is not None and self._robot_pose[0] == key:
+            return self._robot_pose[1]
         c, s = np.cos(yaw), np.sin(yaw)
         R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        return Pose.from_rotation(np.array([x, y, self.base_height_m]), R)
+        pose = Pose.from_rotation(np.array([x, y, self.base_height_m]), R)
+        self._robot_pose = (key, pose)  # the base stands still for most of a run
+        return pose
 
     def to_robot(self, p_world: FloatArray) -> FloatArray:
         return self.robot_pose_in_world().apply_inverse(p_world)
