@@ -10,12 +10,23 @@ import numpy as np
 
 from handover.k4abt import NUM_JOINTS
 from handover.msgs import Body, BodyFrame
+from handover.planning.strategy import PlannerParams
 from handover.transport.bus import Bus
 
 __all__ = ["BusFactory", "make_frame", "sync_link", "wait_until"]
 
 #: The ``bus_factory`` fixture: a name → a Bus on the test router, closed after the test.
 BusFactory = Callable[[str], Bus]
+
+
+#: The default scenario's box (45 cm between the grippers, 25 cm high): planner tests give
+#: it, as a real cell's settings do (a simulated planner takes its scenario's).
+TEST_BOX_M = {"l_h_m": 0.45, "l_v_m": 0.25}
+
+
+def planner_params(**kw: object) -> PlannerParams:
+    """``PlannerParams`` with the test box and ``kw``."""
+    return PlannerParams.model_validate(TEST_BOX_M | kw)
 
 
 def wait_until(pred: Callable[[], bool], timeout_s: float = 10.0, what: str = "condition") -> None:

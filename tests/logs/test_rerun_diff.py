@@ -89,16 +89,23 @@ def test_rerun_with_another_method_differs(tmp_path: Path) -> None:
 
 def test_rerun_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "out.mcap"
-    assert main(["rerun", str(PAIR), "-o", str(out), "--method", "average"]) == 0
+    given = ["--settings", str(GOLDEN / "settings.toml")]
+    assert main(["rerun", str(PAIR), "-o", str(out), "--method", "average", *given]) == 0
     assert '"method": "average"' in capsys.readouterr().out and out.is_file()
-    assert main(["rerun", str(PAIR), "-o", str(tmp_path / "x.mcap"), "--method", "nope"]) == 2
+    # no settings: no box for the planner (no scenario to take it from), one line, exit 2
+    assert main(["rerun", str(PAIR), "-o", str(tmp_path / "z.mcap")]) == 2
+    err = capsys.readouterr().err
+    assert "planner.l_h_m and planner.l_v_m not set" in err and len(err.strip().splitlines()) == 1
+    assert (
+        main(["rerun", str(PAIR), "-o", str(tmp_path / "x.mcap"), "--method", "nope", *given]) == 2
+    )
     assert "valid:" in capsys.readouterr().err
     # a log without a calibration cannot be rerun: one line, exit 2
     frames_only = tmp_path / "frames.mcap"
     with LogWriter(frames_only) as w:
         for r in iter_log(PAIR, [key(SENSOR_BODY, sensor_id="top")]):
             w.write(r.key, r.data, r.log_ns, r.publish_ns)
-    assert main(["rerun", str(frames_only), "-o", str(tmp_path / "y.mcap")]) == 2
+    assert main(["rerun", str(frames_only), "-o", str(tmp_path / "y.mcap"), *given]) == 2
     assert "has no calibration" in capsys.readouterr().err
     assert main(["rerun", str(PAIR)]) == 2
     bad = tmp_path / "bad.toml"

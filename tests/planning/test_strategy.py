@@ -21,6 +21,7 @@ from handover.msgs import (
 from handover.planning.strategy import HandoverPlanner, PlannerOutput, PlannerParams, choose_leader
 from handover.robot.leader_follower import compute_grasp_deviation
 from handover.spatial import Pose
+from tests.helpers import planner_params
 
 MS = 1_000_000
 Q_DOWN = np.array([0.0, 1.0, 0.0, 0.0])  # gripper z pointing down
@@ -119,7 +120,7 @@ def base_state(reached: int = 0, moving: bool = False) -> BaseState:
 class Rig:
     """Steps the planner at 100 Hz on a simulated clock and records what it says."""
 
-    params: PlannerParams = field(default_factory=PlannerParams)
+    params: PlannerParams = field(default_factory=planner_params)
     t: int = 0
     events: list[PlannerEvent] = field(default_factory=list)
     targets: list[tuple[int, ArmTarget]] = field(default_factory=list)
@@ -172,7 +173,7 @@ class Rig:
 
 
 def rig(**kw) -> Rig:
-    return Rig(PlannerParams(approach_enabled=False, **kw))
+    return Rig(planner_params(approach_enabled=False, **kw))
 
 
 def gp(p: PoseTarget) -> Pose:
@@ -203,7 +204,7 @@ def until_delivered(r: Rig, seconds: float = 5.0) -> None:
 
 
 def test_full_sequence_every_transition_is_an_event_with_a_reason() -> None:
-    r = Rig(PlannerParams())
+    r = Rig(planner_params())
     far = {"left": LEFT_HAND + np.array([0.8, 0, 0]), "right": RIGHT_HAND + np.array([0.8, 0, 0])}
     assert r.step(None, None).events == []  # no arm controller yet
     assert r.state == "initialise"
@@ -222,8 +223,8 @@ def test_full_sequence_every_transition_is_an_event_with_a_reason() -> None:
     # one goal, repeated every base_command_period_s, each message its own sequence number
     assert [g.seq for g in goals] == list(range(1, len(goals) + 1)) and len(goals) > 2
     gaps_s = np.diff([g.stamp_ns for g in goals]) / 1e9
-    assert (gaps_s >= PlannerParams().base_command_period_s - 1e-9).all()
-    assert (gaps_s < PlannerParams().base_command_period_s + 0.011).all()  # one 10 ms step
+    assert (gaps_s >= planner_params().base_command_period_s - 1e-9).all()
+    assert (gaps_s < planner_params().base_command_period_s + 0.011).all()  # one 10 ms step
     assert r.state == "approach"  # still driving
     r.step(fused(r.t, **far), arm_state(), base_state(1, moving=True))
     assert r.state == "approach"  # goal reached but still moving
@@ -302,7 +303,7 @@ def test_pickup_needs_both_grippers_closed_for_pickup_hold() -> None:
 
 
 def test_pickup_hold_counts_from_grippers_first_seen_closed_at_time_zero() -> None:
-    p = HandoverPlanner(PlannerParams(approach_enabled=False, pickup_hold_s=0.3))
+    p = HandoverPlanner(planner_params(approach_enabled=False, pickup_hold_s=0.3))
     p.step(0, None, None, arm_state(), None)  # initialise → pick_up
     p.step(0, None, None, arm_state(), None)  # same instant: grippers closed since t = 0
     p.step(100 * MS, None, None, arm_state(), None)
@@ -320,7 +321,7 @@ def _to_approach(r: Rig) -> None:
 
 
 def test_approach_waits_for_steady_trackable_hands() -> None:
-    r = Rig(PlannerParams(steady_s=0.5, steady_m=0.03))
+    r = Rig(planner_params(steady_s=0.5, steady_m=0.03))
     _to_approach(r)
     far = {"left": LEFT_HAND + np.array([0.6, 0, 0]), "right": RIGHT_HAND + np.array([0.6, 0, 0])}
     # not trackable: nothing
@@ -343,7 +344,7 @@ def test_approach_waits_for_steady_trackable_hands() -> None:
 
 @pytest.mark.parametrize(("mode_left", "mode_right"), [("down", "up"), ("unknown", "unknown")])
 def test_palm_mode_unknown_or_disagreeing_is_not_trackable(mode_left: str, mode_right: str) -> None:
-    r = Rig(PlannerParams())
+    r = Rig(planner_params())
     _to_approach(r)
     for _ in range(150):
         out = r.step(fused(r.t, mode=mode_left, mode_right=mode_right), arm_state(), base_state())
@@ -353,7 +354,7 @@ def test_palm_mode_unknown_or_disagreeing_is_not_trackable(mode_left: str, mode_
 
 
 def test_approach_aborts_beyond_max_approach() -> None:
-    r = Rig(PlannerParams(max_approach_m=3.0))
+    r = Rig(planner_params(max_approach_m=3.0))
     _to_approach(r)
     far = {"left": LEFT_HAND + np.array([3.5, 0, 0]), "right": RIGHT_HAND + np.array([3.5, 0, 0])}
     r.run(1.0, arm=arm_state(), base=base_state(), hand_kw=far)
@@ -362,7 +363,7 @@ def test_approach_aborts_beyond_max_approach() -> None:
 
 
 def test_receiver_already_close_gives_a_zero_displacement() -> None:
-    r = Rig(PlannerParams())
+    r = Rig(planner_params())
     _to_approach(r)
     out = None
     for _ in range(80):

@@ -8,16 +8,15 @@ import time
 from handover import codec
 from handover.keys import ARM_STATE, ARM_TARGET, FUSED_HANDS
 from handover.msgs import ArmState, ArmTarget, FusedHands
-from handover.planning.strategy import PlannerParams
 from handover.services.planner import PlannerService, PlannerSettings
-from tests.helpers import BusFactory, wait_until
+from tests.helpers import BusFactory, planner_params, wait_until
 from tests.planning.test_strategy import arm_state, fused, gp
 
 
 def test_holds_when_the_fusion_token_goes(bus_factory: BusFactory) -> None:
     bus = bus_factory("planner_test")
     svc = PlannerService(
-        PlannerSettings(name="planner_test", planner=PlannerParams(approach_enabled=False)), bus
+        PlannerSettings(name="planner_test", planner=planner_params(approach_enabled=False)), bus
     )
     driver = bus_factory("driver")
     hands_pub = driver.publisher(FUSED_HANDS, FusedHands)

@@ -6,9 +6,9 @@ Shared by :mod:`handover.bench.sweep` (local workers) and :mod:`handover.bench.c
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import json
-import modulefinder
 import os
 import socket
 import time
@@ -31,6 +31,8 @@ __all__ = [
     "run_key",
     "run_task",
     "seed_for",
+    "simulation_sources",
+    "source_version",
     "worker_name",
 ]
 
@@ -53,24 +55,73 @@ def _package_root() -> Path:
     return Path(handover.__file__).parent
 
 
-@cache
-def code_version() -> str:
-    """A hash of the simulation's code: the source of every handover module the lockstep
-    simulation imports (found statically), C/C++ sources beside them, and the versions of
-    the numerical libraries. A change anywhere in it gives every run a new identity."""
-    root = _package_root()
-    finder = modulefinder.ModuleFinder(path=[str(root.parent)])
-    finder.run_script(str(root / "bench" / "lockstep.py"))
-    files: list[Path] = []
-    for name, m in finder.modules.items():
-        src = getattr(m, "__file__", None)
-        if (name == "handover" or name.startswith("handover.")) and src:
-            files.append(Path(src))
-    files.sort()
+def simulation_sources(root: Path) -> list[Path]:
+    """The files of the package at ``root`` that the lockstep simulation runs: every module
+    ``bench/lockstep.py`` imports, directly or not (module-level or inside functions), and
+    the C/C++ sources beside them. Only ``root`` is read: third-party packages are versioned
+    by :func:`code_version` (``modulefinder`` walked into them, and stopped at the first
+    namespace package of an installed, non-editable ``handover``)."""
+    pkg = root.name
+    seen: set[Path] = set()
+    todo = [root / "bench" / "lockstep.py"]
+
+    def module_file(dotted: str) -> Path | None:
+        parts = dotted.split(".")
+        if parts[0] != pkg:
+            return None
+        base = root.joinpath(*parts[1:])
+        for f in (base.with_suffix(".py"), base / "__init__.py"):
+            if f.is_file():
+                return f
+        return None
+
+    while todo:
+        f = todo.pop()
+        if f in seen:
+            continue
+        seen.add(f)
+        rel = f.relative_to(root).with_suffix("")
+        here = [pkg, *rel.parts] if rel.name != "__init__" else [pkg, *rel.parts[:-1]]
+        package = here if f.name == "__init__.py" else here[:-1]
+        for i in range(1, len(here)):  # importing a.b.c runs a/__init__ and a/b/__init__
+            init = module_file(".".join(here[:i]))
+            if init is not None:
+                todo.append(init)
+        for node in ast.walk(ast.parse(f.read_bytes(), str(f))):
+            names: list[str] = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    anchor = package[: len(package) - node.level + 1]
+                    mod = ".".join([*anchor, *([node.module] if node.module else [])])
+                else:
+                    mod = node.module or ""
+                names = [mod, *(f"{mod}.{a.name}" for a in node.names)]
+            for name in names:
+                g = module_file(name)
+                if g is not None:
+                    todo.append(g)
+    files = sorted(seen)
     dirs = {f.parent for f in files}
     files += sorted(
         f for d in dirs for f in d.iterdir() if f.suffix in (".c", ".cc", ".cpp", ".h", ".hpp")
     )
+    return files
+
+
+@cache
+def code_version() -> str:
+    """A hash of the simulation's code: the source of every handover module the lockstep
+    simulation imports (:func:`simulation_sources`), C/C++ sources beside them, and the
+    versions of the numerical libraries. A change anywhere in it gives every run a new
+    identity."""
+    return source_version(_package_root())
+
+
+def source_version(root: Path) -> str:
+    """:func:`code_version` of the package at ``root``."""
+    files = simulation_sources(root)
     h = hashlib.sha256()
     for f in files:
         h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes() + b"\0")

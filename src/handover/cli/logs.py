@@ -397,7 +397,8 @@ def register(add: Add) -> None:
         metavar="FILE",
         help="TOML: rerun settings ([fusion], [planner], sim_scenario, planner_rate_hz, "
         "status_hz, heartbeat_hz, input_timeout_s, sensor_ids) or a fusion/planner service "
-        "config (services/*/config.toml); default: the defaults",
+        "config (services/*/config.toml); required in practice: the defaults give the planner "
+        "no box (a simulated log needs sim_scenario, a real one its planner's settings)",
     )
     g = sp.add_mutually_exclusive_group()
     g.add_argument(

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from mcap.writer import CompressionType
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from handover import codec
 from handover.config import format_validation_error
@@ -40,7 +40,7 @@ from handover.keys import (
 from handover.logs.mcap_io import LogWriter, iter_log, key_matches
 from handover.msgs import ArmState, BaseState, BodyFrame, Calibration, FusedHands, Message
 from handover.perception.fusion import FusionEngine, FusionParams, check_method
-from handover.planning.strategy import HandoverPlanner, PlannerParams
+from handover.planning.strategy import HandoverPlanner, PlannerParams, require_box
 
 __all__ = [
     "RERUN_INPUT_KEYS",
@@ -67,12 +67,18 @@ class RerunSettings(BaseModel):
     fusion: FusionParams = Field(default_factory=FusionParams)
     planner: PlannerParams = Field(default_factory=PlannerParams)
     #: The scenario whose box the planner is reconciled with, as the planner service does in
-    #: simulation (None: the planner parameters as given).
+    #: simulation (None: the planner parameters as given, which must then give the box).
     sim_scenario: str | None = None
     planner_rate_hz: float = Field(default=100.0, gt=0.0, le=10_000.0)
     status_hz: float = Field(default=10.0, gt=0.0, le=1000.0)
     heartbeat_hz: float = Field(default=20.0, gt=0.0, le=1000.0)
     input_timeout_s: float = Field(default=0.5, gt=0.0)
+
+    @model_validator(mode="after")
+    def _has_a_box(self) -> RerunSettings:
+        if self.sim_scenario is None:
+            require_box(self.planner)  # a log of a real cell: its planner's settings
+        return self
 
 
 #: Keys of a service configuration file (services/*/config.toml) taken into RerunSettings.
@@ -111,7 +117,8 @@ def load_rerun_settings(path: Path | None, method: str | None = None) -> RerunSe
     try:
         return RerunSettings.model_validate(data)
     except ValidationError as exc:
-        raise ValueError(format_validation_error(exc, f"settings {path}")) from None
+        where = f"settings {path}" if path is not None else "default settings (no --settings)"
+        raise ValueError(format_validation_error(exc, where)) from None
 
 
 @dataclass

@@ -52,18 +52,24 @@ from handover.spatial import (
 )
 
 __all__ = [
+    "BoxUnset",
     "HandoverPlanner",
     "PlannerOutput",
     "PlannerParams",
     "choose_leader",
+    "require_box",
 ]
 
 
 class PlannerParams(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    l_h_m: float = Field(default=0.45, gt=0.0, description="distance between the grippers")
-    l_v_m: float = Field(default=0.25, gt=0.0, description="box height")
+    #: The box: the distance between the grippers (its width) and its height. None: the
+    #: scene's. A simulated cell takes both from its scenario (one source for the world, the
+    #: judge and the planner); a real cell must set both (:class:`HandoverPlanner` refuses
+    #: to start without them).
+    l_h_m: float | None = Field(default=None, gt=0.0, description="distance between the grippers")
+    l_v_m: float | None = Field(default=None, gt=0.0, description="box height")
     offset_m: float = Field(default=0.10, description="eq. 15 offset along k × d_xy")
     deliver_tolerance_m: float = Field(default=0.02, gt=0.0)
     #: ...and only onto hands that are (nearly) still: never release a box into moving hands.
@@ -149,8 +155,25 @@ def _best(weights: FloatArray) -> float:
     return float(np.max(weights)) if len(weights) else 0.0
 
 
+class BoxUnset(ValueError):
+    """The planner was given no box size (``PlannerParams.l_h_m`` / ``l_v_m``)."""
+
+
+def require_box(params: PlannerParams) -> tuple[float, float]:
+    """(l_h_m, l_v_m); :class:`BoxUnset` naming what is missing when either is None."""
+    missing = [n for n in ("l_h_m", "l_v_m") if getattr(params, n) is None]
+    if missing:
+        raise BoxUnset(
+            f"planner.{' and planner.'.join(missing)} not set: the box's size (l_h_m: the "
+            "distance between the grippers, l_v_m: its height, in m). A real cell sets both "
+            "in [planner]; a simulated one takes them from its scenario (sim_scenario)"
+        )
+    return float(params.l_h_m), float(params.l_v_m)  # type: ignore[arg-type]
+
+
 class HandoverPlanner:
     def __init__(self, params: PlannerParams) -> None:
+        self._l_h_m, self._l_v_m = require_box(params)
         self.p = params
         self.state: PlannerState = "initialise"
         self.state_since_ns = 0
@@ -293,8 +316,8 @@ class HandoverPlanner:
             self.smoothed["left"],
             self.smoothed["right"],
             mode,
-            self.p.l_h_m,
-            self.p.l_v_m,
+            self._l_h_m,
+            self._l_v_m,
             self.p.offset_m,
         )
         self.leader = choose_leader(

@@ -28,7 +28,7 @@ from handover.msgs import (
     PlannerEvent,
     PlannerStatus,
 )
-from handover.planning.strategy import HandoverPlanner, PlannerParams
+from handover.planning.strategy import HandoverPlanner, PlannerParams, require_box
 from handover.transport.bus import Bus, Received
 from handover.transport.runtime import Periodic, ServiceStartError, run_service
 
@@ -50,7 +50,7 @@ class PlannerSettings(ServiceSettings):
     fusion_service: str = "fusion"
     #: Simulation: the scenario this planner plays in; the box geometry comes from it (a
     #: ``planner.l_h_m`` / ``l_v_m`` that contradicts it refuses to start). None: a real cell,
-    #: the box is ``planner.l_h_m`` / ``l_v_m``.
+    #: the box is ``planner.l_h_m`` / ``l_v_m``, which must then be set.
     sim_scenario: str | None = None
     #: Benchmarks only (``handover bench pipeline`` overloads each stage in turn): every step
     #: takes this long more, as a slower planner would. It sleeps, so the other stages keep
@@ -62,6 +62,8 @@ class PlannerSettings(ServiceSettings):
     def _real_has_no_scenario(self) -> PlannerSettings:
         if self.deployment == "real" and self.sim_scenario is not None:
             raise ValueError("a real deployment plays in no scenario: remove sim_scenario")
+        if self.sim_scenario is None:
+            require_box(self.planner)  # no scenario to take the box from
         return self
 
     def simulated_parts(self) -> list[str]:

@@ -318,6 +318,15 @@ class Scenario(_Spec):
         for k in self.experiments:
             if k not in {"1", "2", "3", "4"}:
                 raise ValueError(f"experiments are keyed '1'..'4', got {k!r}")
+        # The receiver reaches for the box it is shown: hands wider apart than the box would
+        # hold nothing between them (a second box in a scenario must bring its own spacing).
+        width = self.box.size_m[0]
+        if self.receiver.hands_spacing_m.hi >= width:
+            raise ValueError(
+                f"receiver.hands_spacing_m up to {self.receiver.hands_spacing_m.hi:g} m is not "
+                f"inside the box's width {width:g} m (box.size_m[0]): give the receiver a "
+                "spacing narrower than the box"
+            )
         return self
 
     def experiment(self, n: int) -> ExperimentSpec:

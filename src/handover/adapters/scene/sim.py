@@ -20,13 +20,13 @@ class SceneMismatch(ValueError):
 
 
 def reconcile_planner_with(params: PlannerParams, sc: Scenario) -> PlannerParams:
-    """``params`` with the box geometry of ``sc``; :class:`SceneMismatch` when ``params`` sets
-    a different one explicitly."""
+    """``params`` with the box geometry of ``sc`` (the planner's box is None by default: the
+    scene's); :class:`SceneMismatch` when ``params`` gives a different one."""
     l_h, _, l_v = sc.box.size_m
     update: dict[str, float] = {}
     for name, value in (("l_h_m", l_h), ("l_v_m", l_v)):
         given = getattr(params, name)
-        if name in params.model_fields_set and abs(given - value) > _TOL_M:
+        if given is not None and abs(given - value) > _TOL_M:
             raise SceneMismatch(
                 f"planner.{name} = {given:g} m contradicts scenario {sc.name!r}, whose box is "
                 f"{' × '.join(f'{v:g}' for v in sc.box.size_m)} m (l_h, depth, l_v): remove "
