@@ -136,6 +136,11 @@ def test_there_is_no_import_cycle() -> None:
             "from handover.sim.scenario import load_scenario\n",
             "Services reach the simulator only through the adapters named sim BROKEN",
         ),
+        (  # the way round: a module that is not a sim adapter but imports the simulator
+            "services/planner.py",
+            "import handover.viz.scene\n",
+            "Services reach the simulator only through the adapters named sim BROKEN",
+        ),
         (
             "adapters/sources/k4abt_json.py",
             "import handover.sim.geometry\n",

@@ -10,6 +10,9 @@ import pytest
 
 from handover.cli import build_parser, main
 
+GOLDEN = Path(__file__).parent / "data" / "golden"
+PAIR = GOLDEN / "k4abt_pair.input.mcap"
+
 COMMANDS = [
     "router",
     "run",
@@ -66,10 +69,28 @@ def test_keys_and_config_print(capsys: pytest.CaptureFixture[str]) -> None:
     assert 'sensor_id = "bottom"' in capsys.readouterr().out
 
 
-def test_replay_missing_file_and_export_without_encoding(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+def test_replay_and_export_of_a_missing_file(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
     assert main(["replay", str(tmp_path / "nope.mcap")]) == 2
     assert "no such file" in capsys.readouterr().err
     assert main(["export", "x.mcap", "-o", "y.mcap"]) == 2
+
+
+def test_export_defaults_to_its_only_encoding(tmp_path: Path) -> None:
+    from handover.logs.mcap_io import iter_log
+
+    out = tmp_path / "json.mcap"
+    assert main(["export", str(GOLDEN / "exp1.input.mcap"), "-o", str(out)]) == 0
+    first = next(iter(iter_log(out)))
+    assert first.data.lstrip().startswith(b"{")  # JSON, as --json writes it
+
+
+def test_version(capsys: pytest.CaptureFixture[str]) -> None:
+    from importlib.metadata import version
+
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0
+    assert capsys.readouterr().out.strip() == f"handover {version('handover')}"
 
 
 def test_bench_table1_rejects_unknown_method(capsys) -> None:  # type: ignore[no-untyped-def]
@@ -84,6 +105,11 @@ def _cli_cases(tmp: Path) -> list[list[str]]:
         '[fusion]\nmethod = "psychic"\n'
     )
     (tmp / "nodeploy.toml").write_text('service = "fusion"\nname = "fusion"\n')
+    (tmp / "magic.mcap").write_bytes(b"\x89MCAP0\r\n")
+    (tmp / "contradiction.toml").write_text(
+        'name = "c"\ndescription = "d"\nmethods = ["weighted"]\nexperiments = [1]\nreps = 1\n'
+        '[[cells]]\n"settings.planner.l_h_m" = 0.5\n'
+    )
     (tmp / "real_fusion.toml").write_text(
         'service = "fusion"\nname = "fusion"\ndeployment = "real"\ncalibration = "file"\n'
         f'calibration_file = "{tmp / "none.json"}"\n'
@@ -100,10 +126,18 @@ def _cli_cases(tmp: Path) -> list[list[str]]:
         ["up", "--method", "psychic"],
         ["up", "--scenario", str(tmp / "nowhere.toml")],
         ["monitor", "--once", "1", "-e", "tcp/127.0.0.1:9"],
+        # outputs that cannot be written are refused before the work (they were tracebacks)
+        ["export", str(GOLDEN / "exp1.input.mcap"), "-o", str(tmp / "nodir" / "x.mcap")],
+        ["export", str(GOLDEN / "exp1.input.mcap"), "-o", str(tmp)],
+        ["calibrate", "sensors", str(PAIR), "-o", str(tmp / "nodir" / "c.json")],
+        ["rerun", str(GOLDEN / "exp1.input.mcap"), "-o", str(tmp / "r.mcap")],  # no box
+        ["bench", "sweep", str(tmp / "contradiction.toml")],
+        ["export", str(tmp / "magic.mcap"), "-o", str(tmp / "m.mcap")],  # no message at all
+        ["monitor", "--once", "1", "-e", "notanendpoint"],  # which flag and why, not "1 error"
     ]
 
 
-@pytest.mark.parametrize("case", range(11))
+@pytest.mark.parametrize("case", range(18))
 def test_a_user_error_is_one_line_and_exit_2(case: int, tmp_path: Path) -> None:
     argv = _cli_cases(tmp_path)[case]
     r = subprocess.run(

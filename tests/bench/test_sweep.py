@@ -84,6 +84,9 @@ def sweep_file(tmp_path: Path, text: str, name: str = "s.toml") -> Path:
         ({"judge.tolerance_m": 0.05}, "must be a non-empty list of values, got 0.05"),
         ({"judge.tolerance_m": [0.05, -1.0]}, "(judge.tolerance_m=-1.0): judge.tolerance_m: "),
         ({"receiver.height_m": [[1.9, 1.8]]}, "range low 1.9 is above high 1.8"),
+        # the planner's box is the scene's: a contradiction is refused before any run
+        ({"settings.planner.l_h_m": [0.5]}, "planner.l_h_m = 0.5 m contradicts scenario"),
+        ({"box.size_m": [[0.3, 0.3, 0.3]]}, "is not inside the box's width 0.3 m"),
     ],
 )
 def test_bad_paths_and_values_are_one_line_naming_them(

@@ -14,7 +14,7 @@ from handover.perception.fusion import FusionEngine, FusionParams
 from handover.sim.calibration import build_sim_calibration
 from handover.sim.scenario import load_scenario
 from handover.sim.world import sim_stream
-from handover.tools.monitor import Monitor
+from handover.tools.monitor import RED, Monitor
 from tests.helpers import BusFactory, make_frame, wait_until
 
 
@@ -70,6 +70,27 @@ def test_monitor_shows_keys_alive_services_weights_and_bad_payloads(
     svc.close()
     wait_until(lambda: mon.alive.get("fusion_x") is False, 5, "fusion_x gone")
     assert "gone: fusion_x" in mon.render()
+
+
+def test_monitor_marks_a_simulated_part_simulated(bus_factory: BusFactory) -> None:
+    mon = Monitor(bus_factory("laptop"))
+    real, sim = bus_factory("fusion_real"), bus_factory("kinect_sim")
+    real.declare_alive()
+    sim.declare_alive(simulated=True)  # what a service with a simulated adapter declares
+    wait_until(
+        lambda: mon.alive.get("fusion_real") is True and mon.alive.get("kinect_sim") is True,
+        5,
+        "both tokens",
+    )
+    text = mon.render(color=False)
+    alive = text.split("alive: ")[1].splitlines()[0]
+    assert "kinect_sim SIMULATED" in alive and "fusion_real SIMULATED" not in alive
+    assert "SIMULATED: kinect_sim" in text
+    red = mon.render(color=True)
+    assert f"{RED}SIMULATED" in red  # in red on a terminal
+    sim.close()
+    wait_until(lambda: mon.alive.get("kinect_sim") is False, 5, "kinect_sim gone")
+    assert "SIMULATED" not in mon.render(color=False).split("alive: ")[1].splitlines()[0]
 
 
 def test_echo_prints_json_lines_and_monitor_once(

@@ -21,7 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-__all__ = ["AdapterKind", "AdapterSpec"]
+__all__ = ["AdapterKind", "AdapterSpec", "preflight_adapter"]
 
 AdapterKind = Literal["hardware", "recording", "simulation"]
 
@@ -34,3 +34,14 @@ class AdapterSpec:
     kind: AdapterKind
     module: str
     summary: str
+
+
+def preflight_adapter(spec: AdapterSpec, settings: object) -> None:
+    """Run the adapter module's ``preflight(settings)``, if it has one: what it needs on this
+    host (a driver, an SDK, a file), checked before any connection; ``ValueError`` saying
+    what is missing. Importing the module does not touch the hardware."""
+    import importlib
+
+    check = getattr(importlib.import_module(spec.module), "preflight", None)
+    if check is not None:
+        check(settings)

@@ -9,7 +9,6 @@ hand is closer: the best any per-frame selection could do.
 from __future__ import annotations
 
 import time
-from typing import Literal
 
 import numpy as np
 
@@ -17,6 +16,7 @@ from handover.perception.fusion import BASE_METHODS, FusionEngine, FusionParams
 from handover.sim.calibration import build_sim_calibration
 from handover.sim.scenario import load_scenario
 from handover.sim.sessions import simulate_scripted_occlusion
+from handover.spatial import Side
 
 __all__ = ["main", "run"]
 
@@ -51,7 +51,7 @@ def run(seeds: int = 5, scenario: str = "default") -> dict[str, dict[str, float]
             if eng.on_frame(f, int(ta * 1e9)) is None or ta < 1.0:
                 continue
             i = max(int(np.searchsorted(so.truth_times_s, ta)) - 1, 0)
-            pairs: tuple[tuple[Literal["left", "right"], np.ndarray], ...] = (
+            pairs: tuple[tuple[Side, np.ndarray], ...] = (
                 ("left", so.truth_left_in_robot_m[i]),
                 ("right", so.truth_right_in_robot_m[i]),
             )

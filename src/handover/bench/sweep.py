@@ -262,6 +262,7 @@ def build_sweep(
     base_settings: Any = None,
 ) -> Sweep:
     """Check every path and build every cell's scenario and settings (errors: one line)."""
+    from handover.adapters.scene.sim import SceneMismatch, reconcile_planner_with
     from handover.bench.lockstep import SimSettings
     from handover.perception.fusion import valid_methods
 
@@ -317,6 +318,10 @@ def build_sweep(
             first = exc.errors(include_url=False)[0]
             loc = ".".join(str(x) for x in first["loc"]) or "<root>"
             raise SweepError(f"{where}: {loc}: {first['msg']}") from None
+        try:
+            reconcile_planner_with(st.planner, sc)  # the runs would refuse it one by one
+        except SceneMismatch as exc:
+            raise SweepError(f"{where}: {exc}") from None
         for e in spec.experiments:
             try:
                 sc.experiment(e)

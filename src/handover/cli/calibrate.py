@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from handover.cli.common import EXIT_FAIL, Add, UsageError, csv_strs
+from handover.cli.common import EXIT_FAIL, Add, UsageError, csv_strs, output_file
 
 __all__ = ["register"]
 
@@ -18,6 +18,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     ids = csv_strs(args.sensor_ids) if args.sensor_ids else None
     if args.what in ("accept", "rollback"):
         return _accept_or_rollback(args, inputs)
+    out = output_file(args.output, "calibration file") if args.output else None
     try:
         if args.what == "sensors":
             c, report = cal.calibrate_sensors(
@@ -57,7 +58,11 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     if not args.output:
         print("(no -o given: nothing written)")
         return 0
-    cal.write_calibration(c, Path(args.output))
+    assert out is not None
+    try:
+        cal.write_calibration(c, out)
+    except OSError as exc:  # e.g. no permission: one line
+        raise UsageError(f"cannot write {out}: {exc.strerror or exc}") from None
     print(f"wrote {args.output} ({c.calibration_id}: {', '.join(s.sensor_id for s in c.sensors)})")
     return 0
 

@@ -7,6 +7,7 @@ import logging
 import sys
 import threading
 from collections.abc import Callable
+from pathlib import Path
 
 from handover.transport.bus import Bus
 from handover.transport.zenoh_config import ZenohSettings, settings_from_args
@@ -21,6 +22,7 @@ __all__ = [
     "csv_ints",
     "csv_strs",
     "open_tool_bus",
+    "output_file",
     "positive_float",
     "register_services",
     "setup_logging",
@@ -44,6 +46,17 @@ class UsageError(Exception):
     def __init__(self, message: str, exit_code: int = EXIT_USAGE) -> None:
         super().__init__(message)
         self.exit_code = exit_code
+
+
+def output_file(path_text: str, what: str = "output file") -> Path:
+    """A file path the command can write (it may exist); :class:`UsageError` in one line when
+    its directory does not exist or it is a directory. Checked before the work, not after."""
+    path = Path(path_text)
+    if path.is_dir():
+        raise UsageError(f"{path} is a directory: give a file name for the {what}")
+    if not path.parent.is_dir():
+        raise UsageError(f"no such directory {path.parent} for the {what} {path.name}")
+    return path
 
 
 def register_services(simulation: bool = True) -> None:
@@ -83,8 +96,15 @@ def stop_event() -> threading.Event:
 
 
 def zenoh_settings(args: argparse.Namespace, base: ZenohSettings | None = None) -> ZenohSettings:
+    from pydantic import ValidationError
+
+    from handover.config import format_validation_error
+
     try:
         return settings_from_args(args, base)
+    except ValidationError as exc:  # a bad -e/-l/-m: say which and why, in one line
+        lines = format_validation_error(exc, "zenoh flags").splitlines()
+        raise UsageError("; ".join(ln.strip() for ln in lines)) from None
     except ValueError as exc:
         raise UsageError(str(exc).splitlines()[0]) from None
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import sys
 import threading
 from pathlib import Path
 
@@ -13,6 +14,7 @@ from handover.cli.common import (
     UsageError,
     add_log_level,
     open_tool_bus,
+    output_file,
     setup_logging,
     stop_event,
     zenoh_settings,
@@ -41,7 +43,7 @@ def cmd_record(args: argparse.Namespace) -> int:
 
     setup_logging(args.log_level)
     stop = stop_event()
-    out = Path(args.output)
+    out = output_file(args.output, "recording")
     if out.exists() and not args.force:
         raise UsageError(f"{out} exists (use --force to overwrite)")
     if not args.max_queue_mb >= 0.0625:
@@ -142,12 +144,26 @@ def cmd_export(args: argparse.Namespace) -> int:
     from handover.logs.export import export_json
 
     path = _mcap_input(args.file)
-    stats = export_json(path, Path(args.output))
+    stats = export_json(path, output_file(args.output))
     print(
         json.dumps(
             {"written": stats.written, "skipped": stats.skipped, "truncated_input": stats.truncated}
         )
     )
+    return _truncation_verdict(path, Path(args.output), stats.written, stats.truncated)
+
+
+def _truncation_verdict(path: Path, out: Path, written: int, truncated: bool) -> int:
+    """A torn log (a recorder killed mid-write) exports what it holds, and says so; one that
+    ends before its first message is an error, not an empty success."""
+    if truncated and written == 0:
+        out.unlink(missing_ok=True)
+        raise UsageError(f"{path} ends before its first message (truncated): nothing exported")
+    if truncated:
+        print(
+            f"handover export: {path} is truncated; exported the {written} messages before the cut",
+            file=sys.stderr,
+        )
     return 0
 
 
@@ -156,9 +172,7 @@ def _export_foxglove(args: argparse.Namespace) -> int:
     from handover.viz.export import export_foxglove
 
     path = _mcap_input(args.file)
-    out = Path(args.output)
-    if not out.parent.is_dir():
-        raise UsageError(f"no such directory {out.parent} for the output file")
+    out = output_file(args.output)
     calibration = load_view_calibration(args.calibration)
     builder = make_scene_builder(view_settings(args), calibration)()
     try:
@@ -176,7 +190,7 @@ def _export_foxglove(args: argparse.Namespace) -> int:
             }
         )
     )
-    return 0
+    return _truncation_verdict(path, out, stats.read, stats.truncated)
 
 
 def cmd_rerun(args: argparse.Namespace) -> int:
@@ -225,11 +239,9 @@ def cmd_rerun(args: argparse.Namespace) -> int:
     if args.file is None or args.output is None:
         raise UsageError("give LOG and -o OUT.mcap (or one of the --*-golden modes)")
     src = _mcap_input(args.file)
-    out = Path(args.output)
+    out = output_file(args.output)
     if out.resolve() == src.resolve():
         raise UsageError("the output would overwrite the input log: give another -o")
-    if not out.parent.is_dir():
-        raise UsageError(f"no such directory {out.parent} for the output file")
     try:
         settings = load_rerun_settings(Path(args.settings) if args.settings else None, args.method)
         stats = rerun_log(src, out, settings)

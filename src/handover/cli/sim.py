@@ -6,7 +6,14 @@ import argparse
 import logging
 from pathlib import Path
 
-from handover.cli.common import Add, UsageError, add_log_level, setup_logging, stop_event
+from handover.cli.common import (
+    Add,
+    UsageError,
+    add_log_level,
+    output_file,
+    setup_logging,
+    stop_event,
+)
 
 __all__ = ["register"]
 
@@ -61,6 +68,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
     if args.seconds <= 0 or args.points < 3 or args.noise < 0:
         raise UsageError("need --seconds > 0, --points ≥ 3, --noise ≥ 0")
+    out = output_file(args.output)
     try:
         if args.what == "session":
             from handover.sim.scenario import load_scenario
@@ -69,7 +77,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
             frames = simulate_tracking_session(
                 load_scenario(args.scenario), args.seed, args.seconds
             )
-            n = cal.write_session_log(frames, Path(args.output))
+            n = cal.write_session_log(frames, out)
             print(
                 f"wrote {n} body frames ({args.seconds:g} s, sensors {', '.join(frames)}) "
                 f"to {args.output}"
@@ -78,7 +86,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
             text = cal.simulate_hand_eye_points(
                 args.scenario, args.sensor, args.points, args.seed, args.noise
             )
-            Path(args.output).write_text(text)
+            out.write_text(text)
             print(f"wrote {args.points} hand-eye points of sensor {args.sensor} to {args.output}")
     except (ValueError, OSError) as exc:
         raise UsageError(str(exc)) from None
@@ -92,10 +100,10 @@ def cmd_fit_sensor(args: argparse.Namespace) -> int:
         report = fit_sensor_command(
             [Path(f) for f in args.files],
             [(Path(a), Path(b)) for a, b in args.pair or []],
-            Path(args.output),
+            output_file(args.output, "sensor model"),
             frame_synchronous=args.frame_synchronous,
-            stats_out=Path(args.stats) if args.stats else None,
-            figure=Path(args.figure) if args.figure else None,
+            stats_out=output_file(args.stats, "statistics file") if args.stats else None,
+            figure=output_file(args.figure, "figure") if args.figure else None,
             scenario=args.scenario,
             seconds=args.seconds,
             notes=args.provenance or [],

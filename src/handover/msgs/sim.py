@@ -43,6 +43,9 @@ class WorldSnapshot(Message):
     """Each arm capsule's radius."""
     box_held: bool = True
     """The robot still holds the box."""
+    scenario_digest: str = Field(default="", pattern=r"^([0-9a-f]{16})?$")
+    """The world's scenario (16 hex digits of its content); a simulated sensor playing another
+    scenario refuses the world. Empty: not said (logs from before it was)."""
 
 
 class SimTruth(Message):

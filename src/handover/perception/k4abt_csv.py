@@ -43,6 +43,7 @@ from numpy.typing import NDArray
 
 from handover.k4abt import JOINT_NAMES, NUM_JOINTS, Confidence, Joint, parse_confidence
 from handover.perception.k4abt_json import K4abtBody, K4abtFrame, K4abtRecording
+from handover.spatial import FloatArray
 
 __all__ = [
     "CsvReport",
@@ -52,7 +53,6 @@ __all__ = [
     "parse_k4abt_csv",
 ]
 
-FloatArray = NDArray[np.float64]
 Units = Literal["auto", "mm", "m"]
 OrientationOrder = Literal["header", "wxyz", "xyzw"]
 

@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
 from handover.k4abt import HAND_JOINTS
-from handover.spatial import FloatArray
+from handover.spatial import FloatArray, Side
 
 __all__ = [
     "PalmMode",
@@ -50,9 +50,7 @@ class PalmParams(BaseModel):
     averaging_s: float = Field(default=1.0, ge=0.0)
 
 
-def compute_palm_normal(
-    joints_in_robot_m: FloatArray, side: Literal["left", "right"]
-) -> FloatArray | None:
+def compute_palm_normal(joints_in_robot_m: FloatArray, side: Side) -> FloatArray | None:
     """Unit palm normal in the robot frame, or None when the hand is degenerate."""
     hand, wrist, thumb, tip = HAND_JOINTS[side]
     u = joints_in_robot_m[tip] - joints_in_robot_m[wrist]

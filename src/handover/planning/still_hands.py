@@ -23,9 +23,9 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
-__all__ = ["StillHands", "StillHandsParams", "build_still_hands"]
+from handover.spatial import FloatArray
 
-F = NDArray[np.float64]
+__all__ = ["StillHands", "StillHandsParams", "build_still_hands"]
 
 
 class StillHandsParams(BaseModel):
@@ -51,8 +51,8 @@ class StillHands:
         self._lo = self._hi = 0
         self._still_since_s: float | None = None
         self.speed_m_s = math.inf
-        self.left_m: F | None = None
-        self.right_m: F | None = None
+        self.left_m: FloatArray | None = None
+        self.right_m: FloatArray | None = None
 
     def reset(self) -> None:
         self._lo = self._hi = 0
@@ -68,7 +68,7 @@ class StillHands:
         """How long the hands have been still (0 while they move)."""
         return 0.0 if self._still_since_s is None else t_s - self._still_since_s
 
-    def _append(self, t_s: float, left: F, right: F) -> None:
+    def _append(self, t_s: float, left: FloatArray, right: FloatArray) -> None:
         if self._hi == len(self._t):
             n = self._hi - self._lo
             if n * 2 > len(self._t):  # more than half full: grow, else move to the front
@@ -89,7 +89,7 @@ class StillHands:
         (times ascend)."""
         return self._lo + (int(np.argmax(keep)) if keep.any() else len(keep))
 
-    def update(self, t_s: float, left_m: F, right_m: F) -> None:
+    def update(self, t_s: float, left_m: FloatArray, right_m: FloatArray) -> None:
         if self._hi > self._lo and t_s <= self._t[self._hi - 1]:
             return  # not newer: nothing to add
         self._append(t_s, np.asarray(left_m, float), np.asarray(right_m, float))

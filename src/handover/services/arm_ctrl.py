@@ -17,6 +17,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
+from handover.adapters import preflight_adapter
 from handover.adapters.arm import SteppedClock, backend_spec, open_arm_backend
 from handover.adapters.arm import baxter as baxter_backend
 from handover.adapters.arm import sim as sim_backend
@@ -67,6 +68,9 @@ class ArmCtrlSettings(ServiceSettings):
     def simulated_parts(self) -> list[str]:
         kind = backend_spec(self.backend).kind
         return [f"backend {self.backend}"] if kind == "simulation" else []
+
+    def preflight(self) -> None:
+        preflight_adapter(backend_spec(self.backend), getattr(self, self.backend))
 
 
 class ArmCtrlService:

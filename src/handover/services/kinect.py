@@ -18,6 +18,7 @@ from typing import Any, Literal
 
 from pydantic import Field, model_validator
 
+from handover.adapters import preflight_adapter
 from handover.adapters.sources import (
     SOURCES,
     KnowsDueTimes,
@@ -77,6 +78,9 @@ class KinectSettings(ServiceSettings):
 
     def simulated_parts(self) -> list[str]:
         return [f"source {self.source}"] if source_spec(self.source).kind == "simulation" else []
+
+    def preflight(self) -> None:
+        preflight_adapter(source_spec(self.source), self.source_settings())
 
 
 class KinectService:

@@ -46,6 +46,7 @@ __all__ = [
     "load_sensor_model",
     "packaged_scenarios",
     "packaged_sensor_models",
+    "scenario_digest",
     "with_sensor_model",
 ]
 
@@ -341,6 +342,14 @@ class Scenario(_Spec):
     @property
     def sensor_ids(self) -> tuple[str, ...]:
         return tuple(s.sensor_id for s in self.sensors)
+
+
+def scenario_digest(sc: Scenario) -> str:
+    """16 hex digits of the scenario's content: two simulated services compare it to know
+    they play in the same scene (a name can hide an edited file)."""
+    import hashlib
+
+    return hashlib.sha256(sc.model_dump_json().encode()).hexdigest()[:16]
 
 
 def packaged_scenarios() -> list[str]:

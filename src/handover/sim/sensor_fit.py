@@ -41,6 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from handover.k4abt import NUM_JOINTS, RIGID_TORSO_JOINTS, Confidence, Joint
+from handover.spatial import FloatArray
 
 __all__ = [
     "CLASSES",
@@ -60,7 +61,6 @@ __all__ = [
     "student_t_third_difference_ratio",
 ]
 
-F = NDArray[np.float64]
 
 TORSO_JOINTS_FIT: tuple[int, ...] = tuple(
     int(j) for j in (Joint.PELVIS, Joint.SPINE_NAVEL, Joint.SPINE_CHEST, Joint.NECK)
@@ -90,7 +90,7 @@ class RealTrack:
 
     name: str
     times_ns: NDArray[np.int64]
-    positions_m: F
+    positions_m: FloatArray
     confidence: NDArray[np.uint8]
     confidence_known: bool
     time_known: bool
@@ -119,7 +119,7 @@ class RealTrack:
 def build_real_track(
     name: str,
     times_ns: Sequence[int],
-    bodies: Sequence[tuple[F, NDArray[np.uint8]] | None],
+    bodies: Sequence[tuple[FloatArray, NDArray[np.uint8]] | None],
     *,
     confidence_known: bool,
     time_known: bool,
@@ -137,14 +137,16 @@ def build_real_track(
     )
 
 
-def quantile_table(values: F) -> list[float]:
+def quantile_table(values: FloatArray) -> list[float]:
     """The values at :data:`QUANTILE_LEVELS` (what the committed statistics keep)."""
     if values.size == 0:
         return []
     return [float(v) for v in np.quantile(values, QUANTILE_LEVELS)]
 
 
-def ks_distance(sample: F, reference: F | Sequence[float], reference_is_quantiles: bool) -> float:
+def ks_distance(
+    sample: FloatArray, reference: FloatArray | Sequence[float], reference_is_quantiles: bool
+) -> float:
     """Two-sample Kolmogorov-Smirnov distance ``sup |F_a − F_b|``.
 
     ``reference`` is either a sample, or (``reference_is_quantiles``) a table at
@@ -181,11 +183,11 @@ class ClassStatistics:
     """What one joint class did in one recording (SI units)."""
 
     #: Δ³x per axis, stacked over the class's joints (m); the source of the white-noise fit.
-    third_differences_m: F
+    third_differences_m: FloatArray
     #: ‖Δ³x‖ / Δt³ on the eq. 3 joints (hands) or the class's joints (torso), m/s³.
-    jerk_m_s3: F
+    jerk_m_s3: FloatArray
     #: ‖x_{k+1} − x_k‖ between consecutive evenly spaced frames (m).
-    steps_m: F
+    steps_m: FloatArray
     #: Fraction of the class's joint-frames (of tracked frames) the SDK marked LOW / NONE.
     low_fraction: float
     none_fraction: float
@@ -245,9 +247,9 @@ def measure_track(
     quad_ok = pair_ok[:-2] & pair_ok[1:-1] & pair_ok[2:] if n > 3 else np.zeros(0, dtype=bool)
     for cname, joints in joints_by_class.items():
         j = np.array(joints)
-        d3_rows: list[F] = []
-        jerks: list[F] = []
-        steps: list[F] = []
+        d3_rows: list[FloatArray] = []
+        jerks: list[FloatArray] = []
+        steps: list[FloatArray] = []
         if quad_ok.size:
             idx = np.flatnonzero(quad_ok)
             p = track.positions_m[:, j, :]
@@ -323,9 +325,9 @@ class PairStatistics:
     frames: int
     #: Distance between the sensors' joints after the rigid fit, per class (all joint-frames
     #: where both are ≥ MEDIUM, or all when the files carry no confidence).
-    distances_m: dict[str, F]
+    distances_m: dict[str, FloatArray]
     #: Hands with one sensor LOW and the other MEDIUM (the SDK disagreeing with itself).
-    distances_one_low_m: F
+    distances_one_low_m: FloatArray
     #: Per class: the median over joints of the norm of the joint's median offset (bias), and
     #: the per-axis scatter around it (robust: 1.4826 × MAD, RMS over joints and axes).
     bias_m: dict[str, float]
@@ -383,7 +385,7 @@ def measure_pair(name: str, a: RealTrack, b: RealTrack) -> PairStatistics:
     pb_in_a = tr.apply(b.positions_m[ib].reshape(-1, 3)).reshape(ia.size, NUM_JOINTS, 3)
     res = a.positions_m[ia] - pb_in_a  # (K, 32, 3)
     dist = np.linalg.norm(res, axis=2)
-    distances: dict[str, F] = {}
+    distances: dict[str, FloatArray] = {}
     bias: dict[str, float] = {}
     scatter: dict[str, float] = {}
     corr: dict[str, float] = {}
@@ -426,7 +428,7 @@ def measure_pair(name: str, a: RealTrack, b: RealTrack) -> PairStatistics:
     )
 
 
-def _correlation_time(t_s: F, r: F, period_s: float) -> float:
+def _correlation_time(t_s: FloatArray, r: FloatArray, period_s: float) -> float:
     """1/e time of the autocorrelation of an (uneven) residual series, by binning pairs."""
     if len(t_s) < 20:
         return math.nan

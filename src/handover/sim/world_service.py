@@ -38,7 +38,7 @@ from handover.msgs import (
 )
 from handover.planning.location import compute_handover_location
 from handover.sim.arm_setup import free_model
-from handover.sim.scenario import Scenario, load_scenario
+from handover.sim.scenario import Scenario, load_scenario, scenario_digest
 from handover.sim.world import World, arm_segments_in_robot, judge_delivery
 from handover.spatial import matrix_to_wxyz
 from handover.transport.bus import Bus, Received
@@ -83,6 +83,7 @@ class WorldService:
         self.rate_hz = settings.rate_hz
         self.s = settings
         self.sc: Scenario = load_scenario(settings.scenario)
+        self._digest = scenario_digest(self.sc)
         self.world = World(self.sc, settings.experiment, settings.seed)
         self.bus = bus
         self.alive: dict[str, bool] = {}
@@ -265,6 +266,7 @@ class WorldService:
                 else np.zeros((0, 2, 3)),
                 arm_radii_m=caps.r,
                 box_held=w.box_held,
+                scenario_digest=self._digest,
             )
         )
         if self._base_every.due(t):

@@ -58,7 +58,7 @@ from foxglove.messages import (
     Timestamp,
     Vector3,
 )
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from handover import codec
 from handover.k4abt import NUM_JOINTS, Confidence, Joint
@@ -78,8 +78,8 @@ from handover.msgs import (
 from handover.perception.k4abt_json import BONE_LIST
 from handover.robot.model import DualArmModel
 from handover.sim.world import ARM_LINK_FRAMES, arm_segments_in_robot, box_pose_from_grippers
+from handover.spatial import FloatArray, matrix_to_wxyz, quaternion_multiply_wxyz, wxyz_to_matrix
 from handover.spatial import Pose as SpatialPose
-from handover.spatial import matrix_to_wxyz, quaternion_multiply_wxyz, wxyz_to_matrix
 
 __all__ = [
     "ARM_STATUSES",
@@ -117,8 +117,6 @@ __all__ = [
     "time_json",
     "timestamp",
 ]
-
-FloatArray = NDArray[np.float64]
 
 FRAME_ODOM = "odom"
 FRAME_ROBOT = "robot"

@@ -468,3 +468,9 @@ def test_rethinks_python2_sdk_gives_a_clear_error(
 def test_without_ros_the_error_names_what_is_missing() -> None:
     with pytest.raises(RuntimeError, match=r"missing: \['rospy', .*'baxter_interface'\]"):
         BaxterBackend()
+
+
+def test_preflight_passes_where_the_sdk_imports(standin: Path) -> None:
+    from handover.adapters.arm import baxter
+
+    baxter.preflight(baxter.Settings())  # the stand-in has every module the backend imports

@@ -60,10 +60,10 @@ from pydantic import BaseModel, ConfigDict, Field
 from handover.adapters.arm import OpenedBackend
 from handover.robot.backend import ArmReading, BackendFault, torque_vector
 from handover.robot.model import ARM_JOINT_NAMES, Payload, build_dual_arm_model
+from handover.spatial import SIDES
 
 __all__ = ["BaxterBackend", "Settings", "open_backend"]
 
-SIDES = ("left", "right")
 _INDEX = {name: i for i, name in enumerate(ARM_JOINT_NAMES)}
 
 
@@ -116,6 +116,15 @@ def _import_sdk(names: tuple[str, ...]) -> dict[str, Any]:
             "ROS_MASTER_URI to the robot; or use backend = 'sim'"
         )
     return modules
+
+
+def preflight(settings: Settings) -> None:
+    """ROS and the Baxter SDK import (no node is started): ``ValueError`` saying what is
+    missing."""
+    try:
+        _import_sdk(BaxterBackend.REQUIRED_MODULES)
+    except RuntimeError as exc:
+        raise ValueError(str(exc)) from None
 
 
 def _describe(state: Any, msg_cls: Any) -> str:
@@ -312,7 +321,7 @@ class BaxterBackend:
         self._torque_mode = False
 
     def set_grippers(self, left_closed: bool, right_closed: bool) -> None:
-        for side, closed in (("left", left_closed), ("right", right_closed)):
+        for side, closed in zip(SIDES, (left_closed, right_closed), strict=True):
             gripper = self._grippers[side]
             # non-blocking (the SDK's default): this runs inside the 1 kHz loop
             done = gripper.close() if closed else gripper.open()

@@ -437,5 +437,22 @@ class LiveFrames:
             device.close()  # pykinect's close stops the IMU, then the cameras
 
 
+def preflight(settings: Settings) -> None:
+    """The wrapper and the SDK's libraries are there (no device is opened): ``ValueError``."""
+    try:
+        import pykinect_azure  # noqa: F401
+    except ImportError as exc:
+        raise ValueError(
+            f"source 'k4abt' cannot import pykinect_azure ({exc}): install Microsoft's k4a 1.4 "
+            "and k4abt 1.1 packages (deploy/README.md), then `pip install 'handover[k4abt]'`"
+        ) from None
+    for name, lib in (
+        ("k4a_library", settings.k4a_library),
+        ("k4abt_library", settings.k4abt_library),
+    ):
+        if lib is not None and not lib.is_file():
+            raise ValueError(f"source 'k4abt': {name} {lib} does not exist")
+
+
 def open_source(settings: Settings, ctx: SourceContext) -> LiveFrames:
     return LiveFrames(settings, ctx)

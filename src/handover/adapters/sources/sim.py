@@ -11,7 +11,7 @@ from collections import deque
 import numpy as np
 from pydantic import Field
 
-from handover.adapters.sources.base import SourceContext, SourceSettings
+from handover.adapters.sources.base import SourceContext, SourceFailed, SourceSettings
 from handover.keys import SIM_WORLD
 from handover.msgs import BodyFrame, WorldSnapshot
 from handover.spatial import wxyz_to_matrix
@@ -30,7 +30,7 @@ class SimFrames:
     def __init__(self, settings: Settings, ctx: SourceContext) -> None:
         # The simulator is imported here, not at the top: a real deployment reads this
         # module's Settings without ever loading the simulation.
-        from handover.sim.scenario import load_scenario
+        from handover.sim.scenario import load_scenario, scenario_digest
         from handover.sim.sensor_model import SensorModel
         from handover.sim.world import sim_stream
 
@@ -46,6 +46,7 @@ class SimFrames:
                 f"{', '.join(sc.sensor_ids)}"
             )
         self.sc = sc
+        self.digest = scenario_digest(sc)
         self.spec = spec
         self.rng = sim_stream(settings.seed, f"sensor:{ctx.sensor_id}")
         self.model = SensorModel(spec, self.rng, sc.receiver.hand_radius_m)
@@ -70,6 +71,13 @@ class SimFrames:
 
         got = self.inbox.latest()
         if got is not None:
+            digest = got.msg.scenario_digest
+            if digest and digest != self.digest:
+                raise SourceFailed(
+                    f"the simulated world plays another scenario (digest {digest}) than this "
+                    f"sensor's {self.sc.name!r} ({self.digest}): start every simulated service "
+                    "with the same scenario (`handover up` does)"
+                )
             self.snapshot = got.msg
         snap = self.snapshot
         out: list[BodyFrame] = []
