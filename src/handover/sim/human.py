@@ -199,6 +199,11 @@ for _s in ("LEFT", "RIGHT"):
     ):
         _CHAIN[Joint[f"{_a}_{_s}"]] = Joint[f"{_b}_{_s}"]
 
+#: _CHAIN as index arrays, for the per-frame orientations
+_CHAIN_PARENTS = np.array([int(j) for j in _CHAIN])
+_CHAIN_CHILDREN = np.array([int(c) for c in _CHAIN.values()])
+_CHAIN_FROM_PELVIS = np.equal(_CHAIN_PARENTS, int(Joint.PELVIS))
+
 
 class ReceiverModel:
     """Joint positions of the receiver at any time (deterministic given the draw and rng)."""
@@ -377,12 +382,11 @@ class ReceiverModel:
         """Segment-aligned joint frames: x along the bone to the child, z as close to 'up' as
         the bone allows (pelvis: 'forward'). Batched: one rotation conversion per body."""
         Q = np.tile(np.array([1.0, 0.0, 0.0, 0.0]), (NUM_JOINTS, 1))
-        parents = np.array([int(j) for j in _CHAIN])
-        children = np.array([int(c) for c in _CHAIN.values()])
+        parents, children = _CHAIN_PARENTS, _CHAIN_CHILDREN
         x = P[children] - P[parents]
         x /= np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-9)
         hint = np.tile(self.up, (len(parents), 1))
-        hint[parents == int(Joint.PELVIS)] = self.fwd
+        hint[_CHAIN_FROM_PELVIS] = self.fwd
         y = _cross(hint, x)
         ny = np.sqrt(np.einsum("ij,ij->i", y, y))[:, None]
         bad = ny[:, 0] < 1e-6

@@ -196,6 +196,7 @@ class SensorModel:
         for a in (self.base_R_cam, self.base_p_cam, *(m for _, *rp in self._mounts for m in rp)):
             a.flags.writeable = False  # fixed mounts: pose_in_world's cache keys on them
         self._pose_cache: tuple[tuple[float, ...], Pose] | None = None
+        self._ignore_all: NDArray[np.bool_] | None = None  # visibility's mask, per occluder count
         self._q_cam_world: tuple[Pose, FloatArray] | None = None
         # Per-joint noise parameters: the hands' class where the spec has one.
         hands = n.hands or n
@@ -357,7 +358,16 @@ class SensorModel:
             np.vstack([occ_caps.b, body.b]),
             np.concatenate([occ_caps.r, body.r]),
         )
-        ignore = np.hstack([np.zeros((len(targets), len(occ_caps)), dtype=bool), self._ignore_body])
+        n_occ = len(occ_caps)
+        if (
+            self._ignore_all is None
+            or self._ignore_all.shape[1] != n_occ + self._ignore_body.shape[1]
+        ):
+            # the occluders (arm links) never hide a joint's own limb: only the body's are masked
+            self._ignore_all = np.hstack(
+                [np.zeros((len(targets), n_occ), dtype=bool), self._ignore_body]
+            )
+        ignore = self._ignore_all
         hits = cast_rays(
             pose.translation_m, targets, caps, occ_boxes, ignore=ignore, end_margin_m=margin
         )
