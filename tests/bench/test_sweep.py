@@ -25,6 +25,7 @@ from handover.bench.sweep import (
     plan_runs,
     read_results,
     run_sweep,
+    wilson,
     write_sweep_tables,
 )
 from handover.bench.sweep_plots import write_sweep_plots
@@ -268,3 +269,14 @@ def test_ctrl_c_keeps_finished_runs_and_the_same_command_resumes(tmp_path: Path)
     doc = json.loads((out / "runs.json").read_text())
     assert doc["reused"] == len(first) and doc["ran_now"] == reps - len(first)
     assert [r["rep"] for r in doc["rows"]] == list(range(reps))
+
+
+@pytest.mark.parametrize("n", [1, 3, 10, 30, 69, 300])
+def test_wilson_is_exact_at_none_and_all(n: int) -> None:
+    """At 0 of n and n of n the interval reaches 0 and 1 exactly: the plots' error bars are
+    the distance to them, and a rounding below 1 (10 of 10 gave 0.9999999999999999) made a
+    10-rep sweep's plots raise after every run had finished."""
+    assert wilson(0, n)[0] == 0.0 and wilson(n, n)[1] == 1.0
+    for k in range(n + 1):
+        lo, hi = wilson(k, n)
+        assert 0.0 <= lo <= k / n <= hi <= 1.0

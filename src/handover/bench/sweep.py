@@ -640,7 +640,11 @@ def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
     den = 1 + z * z / n
     mid = (p + z * z / (2 * n)) / den
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return max(0.0, mid - half), min(1.0, mid + half)
+    # at k = 0 and k = n the bound is exactly 0 and 1; the formula misses it by a rounding
+    # (n = 10: 0.9999999999999999), which made the plots' error bars negative
+    lo = 0.0 if k == 0 else max(0.0, mid - half)
+    hi = 1.0 if k == n else min(1.0, mid + half)
+    return lo, hi
 
 
 def write_sweep_tables(res: SweepResult, out: Path) -> list[Path]:
