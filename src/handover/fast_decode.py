@@ -28,9 +28,16 @@ from typing import Any
 import annotated_types
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel
 
-from handover.msgs.base import ArraySpec, Message
+from handover.msgs.base import (
+    _NEW,
+    _SET_DICT,
+    _SET_EXTRA,
+    _SET_FIELDS_SET,
+    _SET_PRIVATE,
+    ArraySpec,
+    Message,
+)
 
 __all__ = ["Plan", "build_plan", "fusable"]
 
@@ -169,24 +176,6 @@ def _small_ints(spec: ArraySpec) -> bool:
         and spec.lo in (None, 0)
         and not spec.unit_rows
     )
-
-
-_NEW = object.__new__
-_SET_DICT = BaseModel.__dict__["__dict__"].__set__
-_SET_FIELDS_SET = BaseModel.__dict__["__pydantic_fields_set__"].__set__
-_SET_EXTRA = BaseModel.__dict__["__pydantic_extra__"].__set__
-_SET_PRIVATE = BaseModel.__dict__["__pydantic_private__"].__set__
-
-
-def _construct(cls: type[Message], values: dict[str, Any], given: set[str]) -> Message:
-    """What ``model_construct`` does, without its per-call overhead (the generated plans
-    inline the same four calls)."""
-    m = _NEW(cls)
-    _SET_DICT(m, values)
-    _SET_FIELDS_SET(m, given)
-    _SET_EXTRA(m, None)
-    _SET_PRIVATE(m, None)
-    return m
 
 
 def build_plan(

@@ -103,7 +103,8 @@ def _parts(frame: BodyFrame) -> dict[str, Callable[[], object]]:
     """Each part of encode + decode + validation on its own, to show where the time goes."""
     import msgpack
 
-    from handover.fast_decode import _construct, _F32Group, _SmallInts, build_plan
+    from handover.fast_decode import _F32Group, _SmallInts, build_plan
+    from handover.msgs.base import construct_unchecked as _construct
 
     wire = codec.encode(frame)
     obj = codec.decode_any(wire)

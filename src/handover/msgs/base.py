@@ -11,7 +11,7 @@ import copy
 import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Annotated, Any, ClassVar, Literal, Self
+from typing import Annotated, Any, ClassVar, Literal, Self, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -303,12 +303,7 @@ class Message(BaseModel):
                 values[name] = factory()
             elif default is not _REQUIRED:
                 values[name] = default
-        m = _NEW(cls)
-        _SET_DICT(m, values)
-        _SET_FIELDS_SET(m, set(fields).intersection(values))
-        _SET_EXTRA(m, None)
-        _SET_PRIVATE(m, None)
-        return m
+        return construct_unchecked(cls, values, set(fields).intersection(values))
 
 
 def _mentions_message(annotation: Any) -> bool:
@@ -327,6 +322,7 @@ def _optional_array_spec(annotation: Any) -> ArraySpec | None:
     return None
 
 
+M = TypeVar("M", bound="Message")
 _REQUIRED = object()
 _IMMUTABLE = (type(None), bool, int, float, complex, str, bytes)
 _Plan = tuple[tuple[str, Any, Callable[[], Any] | None], ...]
@@ -336,6 +332,19 @@ _SET_DICT = BaseModel.__dict__["__dict__"].__set__
 _SET_FIELDS_SET = BaseModel.__dict__["__pydantic_fields_set__"].__set__
 _SET_EXTRA = BaseModel.__dict__["__pydantic_extra__"].__set__
 _SET_PRIVATE = BaseModel.__dict__["__pydantic_private__"].__set__
+
+
+def construct_unchecked(cls: type[M], values: dict[str, Any], given: set[str]) -> M:
+    """What ``model_construct`` does once the field values are filled in (``values``, every
+    field in order; ``given``: the ones the caller set), without its per-call overhead: for
+    :meth:`Message.trusted` and the fast decoder (whose generated plans inline the same four
+    calls)."""
+    m = _NEW(cls)
+    _SET_DICT(m, values)
+    _SET_FIELDS_SET(m, given)
+    _SET_EXTRA(m, None)
+    _SET_PRIVATE(m, None)
+    return m
 
 
 def _trusted_plan(cls: type[Message]) -> _Plan | Literal[False]:
