@@ -144,13 +144,14 @@ def cmd_export(args: argparse.Namespace) -> int:
     from handover.logs.export import export_json
 
     path = _mcap_input(args.file)
-    stats = export_json(path, output_file(args.output))
+    out = output_file(args.output)
+    stats = export_json(path, out)
     print(
         json.dumps(
             {"written": stats.written, "skipped": stats.skipped, "truncated_input": stats.truncated}
         )
     )
-    return _truncation_verdict(path, Path(args.output), stats.written, stats.truncated)
+    return _truncation_verdict(path, out, stats.written, stats.truncated)
 
 
 def _truncation_verdict(path: Path, out: Path, written: int, truncated: bool) -> int:

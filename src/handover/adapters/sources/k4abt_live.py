@@ -202,16 +202,7 @@ class LiveFrames:
     """A live Azure Kinect via ``pykinect_azure`` (Sensor SDK 1.4 + Body Tracking SDK 1.1)."""
 
     def __init__(self, settings: Settings, ctx: SourceContext) -> None:
-        try:
-            import pykinect_azure as pk
-            from pykinect_azure.k4a import _k4a
-            from pykinect_azure.k4abt import _k4abt
-        except ImportError as exc:
-            raise SourceUnavailable(
-                f"source 'k4abt' cannot import pykinect_azure ({exc}): install Microsoft's k4a "
-                "1.4 and k4abt 1.1 packages (deploy/README.md), then "
-                "`pip install 'handover[k4abt]'`"
-            ) from None
+        pk, _k4a, _k4abt = _import_pykinect()
         self.pk: Any = pk
         self._k4a: Any = _k4a
         self._k4abt: Any = _k4abt
@@ -437,15 +428,27 @@ class LiveFrames:
             device.close()  # pykinect's close stops the IMU, then the cameras
 
 
-def preflight(settings: Settings) -> None:
-    """The wrapper and the SDK's libraries are there (no device is opened): ``ValueError``."""
+def _import_pykinect() -> tuple[Any, Any, Any]:
+    """``pykinect_azure`` and its two ctypes modules; :class:`SourceUnavailable` saying how
+    to install them."""
     try:
-        import pykinect_azure  # noqa: F401
+        import pykinect_azure as pk
+        from pykinect_azure.k4a import _k4a
+        from pykinect_azure.k4abt import _k4abt
     except ImportError as exc:
-        raise ValueError(
+        raise SourceUnavailable(
             f"source 'k4abt' cannot import pykinect_azure ({exc}): install Microsoft's k4a 1.4 "
             "and k4abt 1.1 packages (deploy/README.md), then `pip install 'handover[k4abt]'`"
         ) from None
+    return pk, _k4a, _k4abt
+
+
+def preflight(settings: Settings) -> None:
+    """The wrapper and the SDK's libraries are there (no device is opened): ``ValueError``."""
+    try:
+        _import_pykinect()
+    except SourceUnavailable as exc:
+        raise ValueError(str(exc)) from None
     for name, lib in (
         ("k4a_library", settings.k4a_library),
         ("k4abt_library", settings.k4abt_library),
