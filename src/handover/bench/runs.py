@@ -58,9 +58,8 @@ def _package_root() -> Path:
 def simulation_sources(root: Path) -> list[Path]:
     """The files of the package at ``root`` that the lockstep simulation runs: every module
     ``bench/lockstep.py`` imports, directly or not (module-level or inside functions), and
-    the C/C++ sources beside them. Only ``root`` is read: third-party packages are versioned
-    by :func:`code_version` (``modulefinder`` walked into them, and stopped at the first
-    namespace package of an installed, non-editable ``handover``)."""
+    the C/C++ sources beside them. Only files under ``root`` are read; third-party packages
+    enter :func:`source_version` by their versions instead."""
     pkg = root.name
     seen: set[Path] = set()
     todo = [root / "bench" / "lockstep.py"]
