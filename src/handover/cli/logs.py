@@ -87,18 +87,22 @@ def cmd_record(args: argparse.Namespace) -> int:
 def cmd_replay(args: argparse.Namespace) -> int:
     from handover.logs.replay import replay
     from handover.transport.bus import open_session
+    from handover.transport.links import BLOCK_WAIT_BEFORE_CLOSE
     from handover.transport.zenoh_config import SHM_OPTIMIZATION
 
     setup_logging(args.log_level)
     path = _mcap_input(args.file)
-    if args.wait <= 0 or args.wait_subscriber < 0 or args.linger < 0:
-        raise UsageError("need --wait > 0, --wait-subscriber ≥ 0 and --linger ≥ 0")
+    if args.wait <= 0 or args.wait_subscriber < 0 or args.linger < 0 or args.stall_s <= 0:
+        raise UsageError("need --wait > 0, --wait-subscriber ≥ 0, --linger ≥ 0 and --stall-s > 0")
     stop = stop_event()
     zs = zenoh_settings(args)
     # No implicit shared memory for large payloads (zenoh's default from 3 kB on loopback):
     # those bytes live in this process's pool, and a replay that exits while subscribers
     # still have them queued would take them along.
-    zs = zs.merged(extra={**zs.extra, SHM_OPTIMIZATION: "false"})
+    # --fast is meant to be held back by a slow subscriber: zenoh's 5 s before it closes a
+    # blocked link would lose what was queued on it (a --cfg given for the key still wins).
+    stall = {BLOCK_WAIT_BEFORE_CLOSE: str(round(args.stall_s * 1e6))} if args.fast else {}
+    zs = zs.merged(extra={**stall, **zs.extra, SHM_OPTIMIZATION: "false"})
     with open_tool_bus(
         args, "replay", stop, wait_s=args.wait, settings=zs, router_fallback=True
     ) as bus:
@@ -132,10 +136,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
                 "confirmed": stats.confirmed,
                 "subscriber_seen": stats.subscriber_seen,
                 "max_late_ms": round(stats.max_late_s * 1e3, 3),
+                "links_lost": stats.links_lost,
             }
         )
     )
-    return 0
+    # A client's lost link took queued messages with it; a subscriber that left a router
+    # replay early is said (logged) but may have meant to.
+    return 1 if stats.links_lost and not is_router else 0
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -354,6 +361,16 @@ def register(add: Add) -> None:
         help="serving as the router: after the last message, stay up until the subscribers "
         "have left, at most this long (default 30: closing drops what a subscriber has not "
         "received yet, and on a loaded machine one was 39 messages behind after 2 s)",
+    )
+    sp.add_argument(
+        "--stall-s",
+        type=float,
+        default=60.0,
+        metavar="SECONDS",
+        help="with --fast: how long a full queue may hold the replay back before zenoh closes "
+        "that link and drops what it held (default 60; zenoh's own is 5). A router between "
+        "has its own setting: a subscriber stalled past it loses its link there. The "
+        "replay exits 1 if its link to the router closed before the end was confirmed",
     )
     add_log_level(sp)
 

@@ -28,6 +28,7 @@ def cmd_router(args: argparse.Namespace) -> int:
 
     from handover.keys import alive_key
     from handover.transport.bus import Bus, open_session
+    from handover.transport.links import TransportWatch
     from handover.transport.runtime import HealthReporter, SystemdNotifier
     from handover.transport.zenoh_config import DEFAULT_ROUTER_ENDPOINT
 
@@ -44,17 +45,11 @@ def cmd_router(args: argparse.Namespace) -> int:
             f"cannot listen on {', '.join(s.listen)} ({str(exc).splitlines()[0]}): is another "
             "router already running there? Choose another with -l tcp/127.0.0.1:PORT"
         ) from None
-    # sessions opened and closed since start, counted from zenoh's transport events
-    counts = {"sessions_opened": 0, "sessions_closed": 0}
-
-    def on_transport(event: zenoh.TransportEvent) -> None:
-        opened = event.kind == zenoh.SampleKind.PUT
-        counts["sessions_opened" if opened else "sessions_closed"] += 1
-
     try:
         # hold a reference: zenoh undeclares a token whose Python object is collected
         token = session.liveliness().declare_token(alive_key("router"))
-        events = session.info.declare_transport_events_listener(on_transport, history=True)
+        # sessions opened and closed since start, from zenoh's transport events
+        events = TransportWatch(session, history=True)
         bus = Bus(s, "router", stop, session=session, owns_session=False)
         health = HealthReporter(bus, "router")
         log.info("zenoh router listening on %s", ", ".join(s.listen))
@@ -72,11 +67,15 @@ def cmd_router(args: argparse.Namespace) -> int:
                     now,
                     "ok",
                     f"listening on {', '.join(s.listen)}; {len(kinds)} sessions connected",
-                    {**dict(bus.counters), **counts},
+                    {
+                        **dict(bus.counters),
+                        "sessions_opened": events.opened,
+                        "sessions_closed": events.closed,
+                    },
                     gauges,
                 )
         bus.close()
-        events.undeclare()
+        events.close()
         token.undeclare()
     finally:
         notifier.stopping()

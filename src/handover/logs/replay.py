@@ -11,6 +11,13 @@ router) sends a barrier sample behind the data, on the same priority and congest
 and waits until it comes back through the router: the router then holds everything sent
 before it. A replay that is itself the router (no other was there) instead stays up after its
 last message until its subscribers have left, or ``linger_s`` has passed.
+
+A transport of the replay's session that closes while messages could still be lost is counted
+(``links_lost``): for a client, its link to the router before the end barrier came back (what
+was queued on it is gone, though every ``put`` returned); for a replay that is the router, a
+subscriber's link before the last message (zenoh closes one whose queue stayed full for
+``wait_before_close``, see :mod:`handover.transport.links`). The barrier cannot see the first
+case after a reconnection, so ``links_lost`` is what says the replay was not whole.
 """
 
 from __future__ import annotations
@@ -27,6 +34,7 @@ import zenoh
 
 from handover.logs.mcap_io import ReadReport, iter_log, log_keys
 from handover.logs.well_known import MESSAGE_ENCODING_MSGPACK
+from handover.transport.links import TransportWatch
 
 __all__ = ["BARRIER_PREFIX", "ReplayStats", "replay", "replay_offset_s"]
 
@@ -49,6 +57,9 @@ class ReplayStats:
     #: How long the start waited for a subscriber, and whether one came.
     waited_for_subscriber_s: float = 0.0
     subscriber_seen: bool = False
+    #: Transports of this session that closed while messages could still be lost (see the
+    #: module docstring): more than 0 means some subscriber did not get the whole log.
+    links_lost: int = 0
 
 
 def replay_offset_s(log_ns: int, first_log_ns: int, rate: float) -> float:
@@ -158,6 +169,7 @@ def replay(
     pubs: dict[str, zenoh.Publisher] = {
         k: _declare(session, k, congestion) for k in log_keys(path, keys)
     }
+    watch = TransportWatch(session)
     try:
         if wait_subscriber_s > 0 and pubs:
             stats.subscriber_seen, stats.waited_for_subscriber_s = _wait_for_subscriber(
@@ -196,6 +208,8 @@ def replay(
             stats.loops += 1
             if not loop:
                 break
+        if is_router:
+            stats.links_lost = watch.closed  # subscribers leaving from here on got it all
         if confirm_with is not None and not stop.is_set():
             stats.confirmed = _barrier(session, confirm_with, congestion, confirm_timeout_s, stop)
             if not stats.confirmed:
@@ -204,6 +218,17 @@ def replay(
                     "messages may not have reached it",
                     confirm_timeout_s,
                 )
+        if not is_router:
+            stats.links_lost = watch.closed
+        if stats.links_lost:
+            log.error(
+                "replay: %d of this session's links closed while messages were in flight "
+                "(%s): what was queued on them is lost",
+                stats.links_lost,
+                "subscribers' links, before the last message"
+                if is_router
+                else "the link to the router, before the end was confirmed",
+            )
         if is_router and not _linger(pubs.values(), linger_s, stop):
             log.warning(
                 "replay: subscribers still there %.0f s after the last message; closing may "
@@ -211,6 +236,7 @@ def replay(
                 linger_s,
             )
     finally:
+        watch.close()
         for p in pubs.values():
             p.undeclare()
     return stats

@@ -261,7 +261,10 @@ class HealthReporter:
         self, bus: Bus, name: str, *, simulated: Sequence[str] = (), period_s: float = 1.0
     ) -> None:
         self.name = name
-        self._pub = bus.publisher(key(HEALTH, service=name), Health)
+        # Blocking, not dropping, on congestion: once a second, and what a monitor takes for
+        # the service being alive (dropped under load, a live planner's health once went
+        # quiet for 3 s while its 10 Hz status kept coming).
+        self._pub = bus.publisher(key(HEALTH, service=name), Health, block=True)
         self._simulated = tuple(simulated)
         self._started_ns = time.time_ns()
         self._host = socket.gethostname()[:255]
