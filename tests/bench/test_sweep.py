@@ -75,7 +75,7 @@ def sweep_file(tmp_path: Path, text: str, name: str = "s.toml") -> Path:
         ({"judge.tolerance_m.lo": [1.0]}, "judge.tolerance_m is a value, not a table"),
         (
             {"settings.fusion.stale": [1.0]},
-            "at settings.fusion; valid keys there: confidence, drift, kalman, ",
+            "at settings.fusion; valid keys there: align, confidence, drift, kalman, ",
         ),
         (
             {"settings.fusionx.a": [1.0]},

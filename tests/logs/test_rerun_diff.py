@@ -73,8 +73,12 @@ def test_rerun_is_deterministic_and_writes_only_outputs(tmp_path: Path) -> None:
     keys = {r.key for r in iter_log(one)}
     assert FUSED_HANDS in keys and PLANNER_STATUS in keys
     assert not any(k.startswith("handover/sensors/") for k in keys)
-    # every frame of both sensors was fused once (none dropped), plus the heartbeat's
-    assert st.counters == {"frames_top": 45, "frames_bottom": 45}
+    # every frame of both sensors accepted, nothing refused; the real pair's frames are 11 ms
+    # apart, and each sensor learns its offsets (fusion.align) against the other's frames
+    # interpolated to its moment: 39 updates (with the old rule, frames 11 ms apart compared
+    # only while the hand was slower than 0.45 m/s, 5)
+    assert st.counters == {"frames_top": 45, "frames_bottom": 45, "offset_updates": 39}
+    # every frame fused once (none dropped), plus the heartbeat's
     assert st.written[FUSED_HANDS] >= 90
 
 

@@ -143,7 +143,9 @@ def test_weighted_is_eq4_hand_computed() -> None:
 
 
 def test_weighted_with_one_sensor_occluded_is_the_other_alone() -> None:
-    eng = engine("weighted")
+    # eq. 4 alone: with fusion.align the remaining sensor would keep the offset it learned
+    # from the other (the sensors here disagree by 12.5 cm; test_align covers that)
+    eng = engine("weighted", align={"enabled": False})
     two_sensor_run(eng)
     t = T0 + 4 * H_NS
     eng.on_frame(frame("top", 4, t, track(4)), t + LAT)
@@ -171,7 +173,7 @@ def test_weighted_holds_last_estimate_when_all_weights_are_zero() -> None:
 
 
 def test_average_is_plain_mean_and_keeps_a_silent_sensors_last_value() -> None:
-    eng = engine("average")
+    eng = engine("average", align={"enabled": False})  # the plain mean (see the test above)
     out = two_sensor_run(eng)[-1]
     assert out is not None
     np.testing.assert_allclose(out.left.position_in_robot_m[0], (1.046875 + 1.1875) / 2, atol=1e-9)

@@ -5,12 +5,14 @@ never changed."""
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
 
 from handover.k4abt import NUM_JOINTS, Joint
 from handover.msgs import Body, BodyFrame, Calibration, CalibrationUncertainty, SensorCalibration
+from handover.perception.align import AlignParams, applied_offset
 from handover.perception.drift import DriftParams
 from handover.perception.fusion import FusionEngine, FusionParams
 from handover.perception.kalman import KalmanParams
@@ -64,6 +66,7 @@ def _run(
     knock_at_s: float,
     bottom_first: bool = False,
     again_at_s: float = 1e9,
+    watch: Callable[[FusionEngine, float], None] | None = None,
 ) -> tuple[FusionEngine, list, Pose]:
     """Both sensors watch a moving person; from ``knock_at_s`` the bottom camera is 5 cm / 3°
     off where its calibration puts it (and from ``again_at_s`` knocked once more). (engine,
@@ -95,6 +98,8 @@ def _run(
         else:
             eng.on_frame(top_frame, t_ns + 1_000_000)
             fused = eng.on_frame(_frame("bottom", k, t_ns + 5_000_000, bot), t_ns + 6_000_000)
+        if watch is not None:
+            watch(eng, t)
         if fused is not None:
             # where the bottom sensor alone puts the hand (what its weight shifts towards)
             mapped = eng._fronts[1].robot_T_camera.apply(bot[hand])
@@ -221,6 +226,9 @@ def test_kalman_leans_on_the_sensor_whose_calibration_promises_less_error(noise:
         method="kalman",
         kalman=KalmanParams(calibration_noise=noise),
         drift=DriftParams(enabled=False),
+        # the Kalman filter's own noise model alone (the offset alignment also leans on the
+        # better promise: tests/perception/test_align.py)
+        align=AlignParams(enabled=False),
     )
     eng = FusionEngine(("top", "bottom"), cal, params)
     truth = Motion.random(np.random.default_rng(3)).joints_in_robot_m(np.array([1.0]))[0]
@@ -243,3 +251,20 @@ def test_kalman_leans_on_the_sensor_whose_calibration_promises_less_error(noise:
         assert share_of_bottom < 0.2, share_of_bottom
     else:
         assert 0.35 < share_of_bottom < 0.65, share_of_bottom  # equal noise: the middle
+
+
+def test_an_applied_refinement_forgets_every_sensors_hand_offset() -> None:
+    """Before the refinement, the top sensor learned an offset against a consensus that held
+    half the knocked bottom's error; the refinement removes that error, so it must go too."""
+    seen: list[tuple[float, str, float]] = []  # (t, calibration in use, |top's left offset|)
+
+    def watch(eng: FusionEngine, t: float) -> None:
+        assert eng._offsets is not None
+        st = eng._offsets["left"]
+        off = applied_offset(st, 0, t, eng.params.align)
+        seen.append((t, eng.calibration.calibration_id, float(np.linalg.norm(off))))
+
+    _run("apply", 12.0, 4.0, watch=watch)
+    first = next(k for k, (_, cid, _) in enumerate(seen) if cid != "cell")
+    assert seen[first - 1][2] > 0.005  # learned the knock as an offset before
+    assert seen[first][2] < 0.002  # forgotten at the refinement (a frame's learning at most)

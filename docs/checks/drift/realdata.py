@@ -22,8 +22,10 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from offsets_realdata import score_offsets  # this folder: the scripts run as files
 
 from handover.k4abt import Confidence, Joint
+from handover.perception.align import AlignParams
 from handover.perception.calibration import BodyTrack, solve_sensor_to_sensor
 from handover.perception.calibration.residual import (
     build_residual_model,
@@ -169,6 +171,27 @@ def main() -> None:
             test = residuals(*data[dst], own[dst], js)
             bias = np.nan_to_num(np.nanmean(train, axis=0))
             print(f"  {src} → {dst} {label}: RMS {rms_mm(test):5.1f} → {rms_mm(test - bias):5.1f}")
+    print(
+        "(5) online offset alignment (handover.perception.align, the fusion's defaults): each "
+        "sensor's hand offset from the pair's mean, learned frame by frame from the frames "
+        "before; scored on each frame before it is learned from, as the jump of the hand if the "
+        "other sensor were lost there (RMS mm over frames where both see the hand at MEDIUM)"
+    )
+    for n in names:
+        ref, oth = data[n]
+        m = len(ref.times_ns)
+        T = fit(sub(ref, slice(0, m // 2)), sub(oth, slice(0, m // 2)))
+        params = AlignParams()
+        for side, j in (("left", int(Joint.HAND_LEFT)), ("right", int(Joint.HAND_RIGHT))):
+            got = score_offsets(ref, oth, T, j, params)
+            if got is None:
+                print(f"  {n:14} {side} hand: no frame where both see it")
+                continue
+            frames, r, c, learned = got
+            print(
+                f"  {n:14} {side} hand: {frames} frames, jump if the other is lost "
+                f"{r:5.1f} → {c:5.1f} mm ({learned} learning updates)"
+            )
     print("(4) what `handover calibrate sensors` writes (default joints for the fit)")
     for n in names:
         ref, oth = data[n]

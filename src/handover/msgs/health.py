@@ -71,6 +71,11 @@ HEALTH_COUNTERS: dict[str, tuple[str, str]] = {
     "future": ("fusion", "frames dropped: stamped more than max_future_ms ahead"),
     "sensor_restart": ("fusion", "a sensor's sequence fell back with newer times: state reset"),
     "unknown_sensor": ("fusion", "frames from a sensor not in sensor_ids"),
+    "offset_updates": (
+        "fusion",
+        "frames a sensor's hand offset was learned from, against the others' consensus "
+        "(fusion.align)",
+    ),
     "calibration_reloads": ("fusion", "calibration file changes taken"),
     "calibration_rejected": ("fusion", "calibration file changes refused (the old one is kept)"),
     "drift_<event>": (

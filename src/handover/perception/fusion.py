@@ -55,6 +55,12 @@ from handover.msgs import (
     HandEstimate,
     SensorCalibration,
 )
+from handover.perception.align import (
+    AlignParams,
+    HandOffsetState,
+    applied_offset,
+    update_hand_offsets,
+)
 from handover.perception.confidence import (
     ConfidenceParams,
     HandConfidenceState,
@@ -134,6 +140,11 @@ class FusionParams(BaseModel):
     #: Each sensor's accelerometer against the up its calibration recorded: names the sensor
     #: that tilted, so a refinement moves that one (the reference included).
     tilt: TiltParams = Field(default_factory=TiltParams)
+    #: Each sensor's hand offset from the other sensors' consensus, learned while they see the
+    #: hand together and subtracted from its reading (:mod:`handover.perception.align`), so
+    #: the fused hand does not jump by a sensor's view-dependent offset when the box hides
+    #: the hand from the others. Methods that fuse several sensors only.
+    align: AlignParams = Field(default_factory=AlignParams)
 
 
 # A polish replaces an applied refinement only when a standard error shrinks by this factor.
@@ -335,6 +346,13 @@ class FusionEngine:
         self._tilt: TiltMonitor | None = (
             TiltMonitor(tuple(sensor_ids), params.tilt) if params.tilt.enabled else None
         )
+        self._offsets: dict[Side, HandOffsetState] | None = (
+            {side: HandOffsetState(len(self.sensor_ids)) for side in SIDES}
+            if params.align.enabled
+            and len(self.sensor_ids) > 1
+            and params.method not in self.sensor_ids
+            else None
+        )
         self.installed = calibration
         self._index = {sid: i for i, sid in enumerate(self.sensor_ids)}
         self.set_calibration(calibration)
@@ -343,6 +361,16 @@ class FusionEngine:
         self._seq = 0
         self._newest_stamp_ns: int | None = None
         self._last_position: dict[Side, FloatArray] = {}
+
+    def _reset_offsets(self, sensor_id: str | None = None) -> None:
+        """Forget learned hand offsets (of one sensor, or all): they were measured through a
+        mapping (calibration) or a tracker state (a restart) that no longer holds."""
+        if self._offsets is None:
+            return
+        for st in self._offsets.values():
+            for i, sid in enumerate(self.sensor_ids):
+                if sensor_id is None or sid == sensor_id:
+                    st.reset(i)
 
     def _make_method(self, name: str) -> _Method:
         if name in self.sensor_ids:
@@ -369,6 +397,7 @@ class FusionEngine:
         self._rejected_reasons.clear()
         self._moved.clear()
         self._use(calibration)
+        self._reset_offsets()
         ref = calibration.reference_sensor
         p = self.params
         multi = len(self.sensor_ids) > 1 and ref in self.sensor_ids
@@ -711,6 +740,9 @@ class FusionEngine:
             now_ns + blend_ns,
             target_id=moved,
         )
+        # Every sensor's offset was learned against a consensus that held the moved sensor's
+        # error (half of it, with two sensors): keeping the others' would carry it on.
+        self._reset_offsets()
         old_fronts = {x.sensor_id: (x.robot_T_camera, x.time_offset_ns) for x in self._fronts}
         self._use(refined)
         for x in self._fronts:  # the blend moves the sensor there; the others stay as they were
@@ -836,6 +868,7 @@ class FusionEngine:
                 self.counters["sensor_restart"] += 1
                 for s in SIDES:
                     f.conf[s].reset()
+                self._reset_offsets(f.sensor_id)
             elif f.last_stamp_ns is not None and stamp_ns <= f.last_stamp_ns:
                 self.counters["out_of_order"] += 1
                 return False
@@ -873,6 +906,21 @@ class FusionEngine:
             hand_j = HAND_JOINTS[side][0]
             pos = joints[hand_j] if joints is not None else None
             c = update_hand_confidence(f.conf[side], t_s, pos, self.params.confidence)
+            if self._offsets is not None:
+                st = self._offsets[side]
+                seen = None if pos is None or c.occluded else pos
+                level = int(levels[hand_j]) if levels is not None else int(Confidence.NONE)
+                confident = (
+                    seen is not None
+                    and c.weight > self.params.validity_threshold
+                    and level >= int(Confidence.MEDIUM)
+                )
+                cal_cov = _calibration_cov_at(seen, f.promises) if seen is not None else None
+                extra = float(np.trace(cal_cov)) / 3.0 if cal_cov is not None else 0.0
+                if update_hand_offsets(st, i, t_s, seen, confident, self.params.align, extra):
+                    self.counters["offset_updates"] += 1
+                if seen is not None:
+                    pos = seen - applied_offset(st, i, t_s, self.params.align)
             if pos is not None and not c.occluded:
                 v.position_in_robot_m = pos
                 v.normal_in_robot = compute_palm_normal(joints, side)  # type: ignore[arg-type]
