@@ -499,14 +499,17 @@ def test_no_delivery_onto_moving_hands() -> None:
     r = rig(deliver_max_hand_speed_m_s=0.05)
     r.to_track()
     r.run(0.5, arm=arm_state())
-    for k in range(150):  # hands drifting at 0.2 m/s; from 0.5 s on the arm is right there
+    # hands drifting at 0.2 m/s for the speed's whole line-fit window and a bit; from 0.5 s on
+    # the arm is right there
+    n = round((r.planner.p.still.trend_window_s + 0.5) * 100)
+    for k in range(n):
         shift = np.array([0.0, 0.002 * k, 0.0])
         arm = arm_state() if k < 50 else at_desired(r)
         r.step(fused(r.t, left=LEFT_HAND + shift, right=RIGHT_HAND + shift), arm)
         assert r.state == "track"
     assert r.planner.delivery_error_m < 0.02
     assert r.planner.hands_speed_m_s == pytest.approx(0.2, rel=0.05)
-    stop = np.array([0.0, 0.3, 0.0])
+    stop = np.array([0.0, 0.002 * n, 0.0])
     for _ in range(400):
         r.step(fused(r.t, left=LEFT_HAND + stop, right=RIGHT_HAND + stop), at_desired(r))
         if r.state != "track":

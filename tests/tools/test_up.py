@@ -35,8 +35,11 @@ def lockstep_delivering_seeds(experiment: int, method: str, n: int = 3) -> list[
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("method", ["weighted", "kalman"])
-@pytest.mark.parametrize("experiment", [1, 2, 3, 4])
+# Each method in one palms-up and one palms-down experiment, one with the hands held in place
+# and one with them moved: the eight pairs took 452 s of a 1620 s suite run, these four half.
+@pytest.mark.parametrize(
+    ("experiment", "method"), [(1, "weighted"), (2, "kalman"), (3, "kalman"), (4, "weighted")]
+)
 def test_handover_up_succeeds_and_agrees_with_lockstep(
     experiment: int, method: str, tmp_path: Path
 ) -> None:

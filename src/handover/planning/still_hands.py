@@ -6,7 +6,8 @@ tenth of a second passes that wander straight into the handover location, and di
 it makes still hands look like hands moving at several cm/s. Two estimates replace it:
 
 * **speed**: the slope of a least-squares line through the hands' centre over the last
-  ``trend_window_s`` (a line fit sees a drift over the whole window, not the wander within);
+  ``trend_window_s`` (a line fit sees a drift over the whole window, not the wander within;
+  the window is long enough that the fitted wander alone does not look like motion);
 * **location**: while the hands are still (that speed below ``still_speed_m_s``), the mean of
   each hand's positions since they became still, over at most ``max_average_s``; while they
   move, the newest position (the planner's rate limit smooths the arm's motion).
@@ -31,8 +32,11 @@ __all__ = ["StillHands", "StillHandsParams", "build_still_hands"]
 class StillHandsParams(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    #: The speed's line fit spans this much; two correlation times of the wander (0.5 s).
-    trend_window_s: float = Field(default=1.0, gt=0.0)
+    #: The speed's line fit spans this much: over 2 s the fitted wander's apparent speed
+    #: stays under the still threshold (p99 3.3 cm/s for the hands' centre); over 1 s (the
+    #: value before stop 20) its p90 is 5.0 cm/s, and still hands were called moving on ~9 %
+    #: of ticks (tests/planning/test_still_hands.py).
+    trend_window_s: float = Field(default=2.0, gt=0.0)
     #: Slower than this the hands are still (postural sway is slower, a reach 10× faster).
     still_speed_m_s: float = Field(default=0.05, gt=0.0)
     #: The location averages at most this long (a person's hands drift on this scale).

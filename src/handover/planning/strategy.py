@@ -77,9 +77,12 @@ class PlannerParams(BaseModel):
     #: line fit of :class:`~handover.planning.still_hands.StillHands` (``still``).
     deliver_max_hand_speed_m_s: float = Field(default=0.05, gt=0.0)
     #: ...and only once the location has averaged the hands for this long since they became
-    #: still: two correlation times of the sensors' slow wander (0.5 s, the fitted model), so
-    #: the box goes where the hands are, not where one sensor's wander put them a moment ago.
-    settle_s: float = Field(default=1.0, ge=0.0)
+    #: still, so the box goes where the hands are, not where one sensor's wander put them a
+    #: moment ago: as long as the still test's own window (``still.trend_window_s``), the span
+    #: over which the hands were judged still. A 2 s mean leaves 0.61 of the fitted wander's
+    #: σ (1 s: 0.78). 1.0 s before stop 20; 2 s was chosen after running 1, 2 and 3 s (README,
+    #: Provenance).
+    settle_s: float = Field(default=2.0, ge=0.0)
     #: How the still hands' location and speed are estimated (module still_hands).
     still: StillHandsParams = Field(default_factory=StillHandsParams)
     resume_after_s: float = Field(default=0.1, ge=0.0)
