@@ -241,3 +241,23 @@ def test_world_is_deterministic_for_a_seed() -> None:
     assert a.receiver.d == b.receiver.d and a.receiver.d != c.receiver.d
     assert a.receiver.feet.tolist() == b.receiver.feet.tolist()
     assert SC.robot.start_distance_m.lo <= a.receiver.feet[0] <= SC.robot.start_distance_m.hi
+
+
+def test_another_noise_draw_keeps_the_receiver_and_scene_and_changes_only_noise_and_timing() -> (
+    None
+):
+    a, b = World(SC, 3, 7), World(SC, 3, 7, noise_draw=1)
+    assert a.receiver.d == b.receiver.d
+    assert a.receiver.feet.tolist() == b.receiver.feet.tolist()
+    for name in ("rng_calibration", "rng_layout", "rng_clock"):
+        assert getattr(a, name).random() == getattr(b, name).random()
+    for ra, rb in zip(a.move_rngs, b.move_rngs, strict=True):
+        assert ra.random() == rb.random()
+    assert a.rng_timing.random() != b.rng_timing.random()
+    for ra, rb in zip(a.sensor_rngs, b.sensor_rngs, strict=True):
+        assert ra.random() != rb.random()
+    assert (
+        World(SC, 3, 7, noise_draw=2).rng_timing.random() != World(SC, 3, 7, 1).rng_timing.random()
+    )
+    with pytest.raises(ValueError, match="noise_draw must be 0"):
+        World(SC, 3, 7, noise_draw=-1)

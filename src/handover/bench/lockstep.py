@@ -140,8 +140,10 @@ def run_handover(
     settings: SimSettings,
     trace: bool = False,
     on_input: OnInput | None = None,
+    noise_draw: int = 0,
 ) -> HandoverResult:
-    world = World(sc, experiment, seed)
+    """One handover of repetition ``seed`` (``noise_draw``: see :class:`World`)."""
+    world = World(sc, experiment, seed, noise_draw)
     sc.experiment(experiment)
     l_h, _, l_v = sc.box.size_m
     dt = 1.0 / sc.timing.control_rate_hz

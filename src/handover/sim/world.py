@@ -197,23 +197,36 @@ def judge_delivery(
 def sim_stream(seed: int, name: str) -> np.random.Generator:
     """The random stream ``name`` of repetition ``seed``: the lockstep simulation and the
     distributed services (world, each simulated sensor, the fusion's drawn calibration error)
-    draw from the same named streams, so one seed means one receiver, one set of sensor errors."""
+    draw from the same named streams, so one seed means one receiver and one calibration error.
+    Not one sensor noise: the services draw a sensor's drops and latency from its own stream
+    (the lockstep from the timing stream), and how many frames a sensor has drawn when the
+    handover starts depends on when its process started (README, "Two ways to run")."""
     return np.random.default_rng(np.random.SeedSequence([seed, *name.encode()]))
 
 
 class World:
     """One repetition of one experiment: everything the sensors can see, and the truth."""
 
-    def __init__(self, scenario: Scenario, experiment: int, seed: int) -> None:
+    def __init__(self, scenario: Scenario, experiment: int, seed: int, noise_draw: int = 0) -> None:
+        """``noise_draw`` > 0 draws the sensors' noise and the timing from other streams and
+        keeps everything else of repetition ``seed`` (receiver, scene, calibration error): it
+        tells how much of a run's outcome is its receiver and how much its sensor noise."""
+        if noise_draw < 0:
+            raise ValueError(
+                f"noise_draw must be 0 (the seed's own draw) or more, not {noise_draw}"
+            )
+        noise = f":draw{noise_draw}" if noise_draw else ""
         self.sc = scenario
         self.experiment = experiment
         self._robot_pose: tuple[tuple[float, ...], Pose] | None = None  # robot_pose_in_world's
         self.seed = seed
         self.rng_receiver = sim_stream(seed, "receiver")
-        self.rng_timing = sim_stream(seed, "timing")
+        self.rng_timing = sim_stream(seed, f"timing{noise}")
         self.rng_calibration = sim_stream(seed, "calibration")
         self.rng_layout = sim_stream(seed, "layout")
-        self.sensor_rngs = [sim_stream(seed, f"sensor:{s.sensor_id}") for s in scenario.sensors]
+        self.sensor_rngs = [
+            sim_stream(seed, f"sensor:{s.sensor_id}{noise}") for s in scenario.sensors
+        ]
         #: Own streams, so scenarios with knocked sensors or drifting clocks keep every other
         #: draw of the repetition (common random numbers with the undisturbed scene).
         self.move_rngs = [sim_stream(seed, f"move:{s.sensor_id}") for s in scenario.sensors]
