@@ -1,6 +1,7 @@
-# Builds handover._fastarm, the compiled 1 kHz arm step (csrc/), for scikit-build-core
-# (pyproject.toml). The extension is optional: the simulation runs the Python step without it
-# (handover.sim.fast_arm says so once). So the build runs as a sub-project at configure time and
+# Builds handover._fastarm, the compiled 1 kHz arm step, and handover._fastcodec, the fast
+# decoder's array checks (csrc/), for scikit-build-core (pyproject.toml). Both are optional:
+# without them the simulation runs the Python step (handover.sim.fast_arm says so once) and the
+# decoder its numpy checks. So the build runs as a sub-project at configure time and
 # a failure there (no C++17 compiler, no Python headers, out of memory, ...) is a warning and a
 # wheel without the module, unless HANDOVER_FASTARM=ON asks for it (then the failure is fatal):
 #   pip install -e . -C cmake.define.HANDOVER_FASTARM=ON     (or the environment variable)
@@ -39,13 +40,14 @@ execute_process(COMMAND "${CMAKE_COMMAND}" -S "${CMAKE_SOURCE_DIR}/csrc" -B "${s
 if(rc EQUAL 0)
   execute_process(COMMAND "${CMAKE_COMMAND}" --build "${sub}" RESULT_VARIABLE rc)
 endif()
-file(GLOB built "${sub}/_fastarm*.so" "${sub}/_fastarm*.pyd")
+file(GLOB built "${sub}/_fast*.so" "${sub}/_fast*.pyd")
 if(rc EQUAL 0 AND built)
   install(FILES ${built} DESTINATION handover)
-  message(STATUS "handover._fastarm: built (${built})")
+  message(STATUS "handover._fastarm, _fastcodec: built (${built})")
 elseif(HANDOVER_FASTARM STREQUAL "ON")
   message(FATAL_ERROR "handover._fastarm: the build failed (see above); HANDOVER_FASTARM=ON")
 else()
-  message(WARNING "handover._fastarm: the build failed (see above); installing without it, the "
-                  "simulation runs the Python arm step (HANDOVER_FASTARM=ON makes this fatal)")
+  message(WARNING "handover._fastarm: the build failed (see above); installing without it and "
+                  "_fastcodec, the simulation runs the Python arm step and the decoder its "
+                  "numpy checks (HANDOVER_FASTARM=ON makes this fatal)")
 endif()

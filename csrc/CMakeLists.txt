@@ -1,5 +1,7 @@
 # handover._fastarm: the compiled 1 kHz step of the lockstep simulation
-# (src/handover/_fastarm.cpp).
+# (src/handover/_fastarm.cpp); handover._fastcodec: the fast decoder's float32 array checks
+# (_fastcodec.cpp, here rather than in the package: the simulation does not run it, so it is no
+# part of the sweeps' code version).
 # Built as a sub-project by ../CMakeLists.txt, which lets the install go on without it when the
 # build fails; the Python package itself is src/handover.
 cmake_minimum_required(VERSION 3.18...3.31)
@@ -58,3 +60,8 @@ target_link_libraries(_fastarm PRIVATE ${BOOST_PYTHON_LIBRARY} ${PINOCCHIO_LIBRA
 # parent project copies the built file, so the build carries the install RPATH already.
 set_target_properties(_fastarm PROPERTIES INSTALL_RPATH "$ORIGIN/../cmeel.prefix/lib"
                       BUILD_WITH_INSTALL_RPATH ON)
+
+# No pinocchio, no Eigen: the codec's checks alone. -ffp-contract=off as above (the squares and
+# sums in the order they are written).
+nanobind_add_module(_fastcodec NOMINSIZE _fastcodec.cpp)
+target_compile_options(_fastcodec PRIVATE -ffp-contract=off)

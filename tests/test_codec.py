@@ -356,7 +356,20 @@ def _check_fast_against_pydantic(cls: type, obj: dict) -> bool:  # type: ignore[
     return True
 
 
-def test_every_single_odd_value_in_every_field() -> None:
+@pytest.fixture(params=["compiled", "numpy"])
+def array_checks(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
+    """The fast decoder's float32 checks by the compiled module, then by numpy alone."""
+    from handover import fast_decode
+
+    if request.param == "compiled":
+        if not fast_decode.compiled_checks():
+            pytest.skip("handover._fastcodec is not built (the install's C++ build failed)")
+    else:
+        monkeypatch.setattr(fast_decode, "_f32_ok", None)
+    return str(request.param)
+
+
+def test_every_single_odd_value_in_every_field(array_checks: str) -> None:
     """Each field of a body frame and an arm target (nested ones too), removed, or set to each
     odd value in turn: the fast path never accepts what pydantic rejects."""
     cases = [
@@ -385,9 +398,15 @@ def test_every_single_odd_value_in_every_field() -> None:
     assert accepted > 20 and rejected > 500  # both sides of the line were exercised
 
 
-@settings(max_examples=600, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(
+    max_examples=600,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 @given(st.data())
-def test_the_fast_path_accepts_only_what_pydantic_accepts(data: st.DataObject) -> None:
+def test_the_fast_path_accepts_only_what_pydantic_accepts(
+    array_checks: str, data: st.DataObject
+) -> None:
     msg = data.draw(
         st.one_of(
             body_frames(),
@@ -400,13 +419,72 @@ def test_the_fast_path_accepts_only_what_pydantic_accepts(data: st.DataObject) -
         obj = _corrupt(obj, data)
     accepted = _check_fast_against_pydantic(type(msg), obj)
     # every valid message takes the fast path, but for positions of 8 m or more (past the
-    # Kinect's range), which the raw-byte bound check leaves to pydantic
+    # Kinect's range), which numpy's raw-byte bound check leaves to pydantic
     far = (
-        isinstance(msg, BodyFrame)
+        array_checks == "numpy"
+        and isinstance(msg, BodyFrame)
         and msg.body is not None
         and (float(np.abs(msg.body.position_in_camera_m).max()) >= 8.0)
     )
     assert accepted or corrupt or far
+
+
+def _coerce_accepts(spec: object, raw: bytes) -> bool:
+    try:
+        spec.coerce(raw)  # type: ignore[attr-defined]
+    except ValueError:
+        return False
+    return True
+
+
+def test_the_compiled_array_check_is_coerces_less_a_sliver_at_the_unit_tolerance() -> None:
+    """Orientations whose sum of squared deviations sweeps across (2 tol)², and positions
+    across the bound, NaN and infinities at every place: whatever the compiled check accepts,
+    coerce accepts; what it refuses that coerce accepts lies within 1e-9 of the limit."""
+    from handover import fast_decode
+
+    if not fast_decode.compiled_checks():
+        pytest.skip("handover._fastcodec is not built (the install's C++ build failed)")
+    specs = Body.array_specs
+    ori, pos = specs["orientation_in_camera_wxyz"], specs["position_in_camera_m"]
+    group = fast_decode._F32Group([("p", pos), ("o", ori)])
+    (_, _, _), (_, row_len, limit) = group.compiled
+    assert row_len == 4 and limit == pytest.approx((2 * ori.unit_tol) ** 2)
+    rng = np.random.default_rng(7)
+    both = refused_near = 0
+    # coarse across the limit, then within 1e-6 of it (float32 rounding moves the sum ~1e-7)
+    for scale in np.concatenate([np.linspace(0.9, 1.1, 201), np.linspace(1 - 1e-6, 1 + 1e-6, 600)]):
+        q = rng.normal(size=(NUM_JOINTS, 4))
+        q /= np.linalg.norm(q, axis=1, keepdims=True)
+        # every row's |q|² - 1 near ±2 tol / √32 · scale: the sum crosses the limit at 1
+        dev = 2 * ori.unit_tol / math.sqrt(NUM_JOINTS) * scale * rng.choice([-1, 1], NUM_JOINTS)
+        raw = (q * np.sqrt(1 + dev)[:, None]).astype(np.float32).tobytes()
+        fast = fast_decode._f32_ok(raw, math.nan, 4, limit)  # type: ignore[misc]
+        ref = _coerce_accepts(ori, raw)
+        assert not fast or ref, scale
+        both += fast and ref
+        if ref and not fast:
+            q32 = np.frombuffer(raw, np.float32).reshape(-1, 4).astype(np.float64)
+            s = float(np.sum((np.sum(q32 * q32, axis=1) - 1) ** 2))
+            assert s > limit * (1 - 1e-8)
+            refused_near += 1
+    assert 300 < both < 600  # the accepting side was exercised as well as the refusing one
+    assert refused_near <= 2
+    # the bound, exactly: 10 m passes, the next float32 and NaN/inf anywhere do not
+    for value in (10.0, -10.0, np.nextafter(np.float32(10), np.float32(11)), np.nan, np.inf):
+        for i in (0, 17, NUM_JOINTS * 3 - 1):
+            p = np.zeros(NUM_JOINTS * 3, np.float32)
+            p[i] = value
+            raw = p.tobytes()
+            fast = fast_decode._f32_ok(raw, 10.0, 0, 0.0)  # type: ignore[misc]
+            assert fast == _coerce_accepts(pos, raw) == (abs(float(p[i])) <= 10.0), (value, i)
+    q = np.tile(np.array([1, 0, 0, 0], np.float32), (NUM_JOINTS, 1))
+    for bad in (np.nan, np.inf, 2.0):
+        q2 = q.copy()
+        q2[9, 2] = bad
+        assert not fast_decode._f32_ok(q2.tobytes(), math.nan, 4, limit)  # type: ignore[misc]
+    assert not fast_decode._f32_ok(b"\0" * 7, math.nan, 0, 0.0)  # type: ignore[misc]
+    assert not fast_decode._f32_ok(b"\0" * 12, math.nan, 4, limit)  # type: ignore[misc]
 
 
 def test_the_fast_path_serves_the_body_frame_and_leaves_validators_to_pydantic() -> None:
@@ -434,3 +512,19 @@ def test_logs_without_the_stage_stamps_decode_with_zero() -> None:
     del t["source_recv_ns"], t["published_ns"]
     back = codec.decode(ArmTarget, msgpack.packb(t))
     assert (back.source_recv_ns, back.published_ns, back.source_stamp_ns) == (0, 0, 0)
+
+
+def test_without_the_compiled_module_the_numpy_checks_run(monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+
+    import handover
+    from handover import fast_decode
+
+    monkeypatch.setitem(sys.modules, "handover._fastcodec", None)  # as when it was not built
+    monkeypatch.delattr(handover, "_fastcodec", raising=False)
+    assert fast_decode._compiled_check() is None
+    monkeypatch.setattr(fast_decode, "_f32_ok", fast_decode._compiled_check())
+    assert not fast_decode.compiled_checks()
+    frame = make_frame()
+    back = codec.decode(BodyFrame, codec.encode(frame))
+    assert back.model_dump(mode="json") == frame.model_dump(mode="json")

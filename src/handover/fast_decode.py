@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import re
+import sys
 import types
 import typing
 from collections.abc import Callable
@@ -39,7 +40,8 @@ from handover.msgs.base import (
     Message,
 )
 
-__all__ = ["Plan", "build_plan", "fusable"]
+__all__ = ["Plan", "build_plan", "compiled_checks", "fusable"]
+
 
 #: ``plan(obj) -> message or None`` (None: let pydantic decide).
 Plan = Callable[[dict[str, Any]], Any]
@@ -99,13 +101,16 @@ def _bytes_up_to(hi: int) -> bytes:
 class _F32Group:
     """The float32 arrays of one message with only ``bound`` / ``unit_rows`` checks.
 
-    A bound is checked on the raw bytes, without numpy: the top byte of every element (sign
-    cleared) against :func:`_exponent_limit`, a sufficient condition (positions within 8 m
-    for the 10 m bound; the Kinect sees 0.5-3.86 m); a value it cannot vouch for, NaN or
-    infinite goes to pydantic's exact check. Unit rows take one float64 ``square`` of the
-    values, one ``add.reduce`` along the rows (the sums :meth:`ArraySpec.coerce` forms, by the
-    same calls) and one dot for the squared deviations. Each array is then one read-only view of
-    its own wire bytes."""
+    With :mod:`handover._fastcodec` (built with the package) each array is one compiled call:
+    the bound exactly as :meth:`ArraySpec.coerce` checks it, and the unit rows' sum of squared
+    deviations a hair (1e-9 of it) stricter, since numpy's order of summation may differ in the
+    last bits. Without it, in Python: a bound is checked on the raw bytes, without numpy: the
+    top byte of every element (sign cleared) against :func:`_exponent_limit`, a sufficient
+    condition (positions within 8 m for the 10 m bound; the Kinect sees 0.5-3.86 m); a value it
+    cannot vouch for, NaN or infinite goes to pydantic's exact check. Unit rows take one float64
+    ``square`` of the values, one ``add.reduce`` along the rows (the sums
+    :meth:`ArraySpec.coerce` forms, by the same calls) and one dot for the squared deviations.
+    Each array is then one read-only view of its own wire bytes."""
 
     def __init__(self, fields: list[tuple[str, ArraySpec]]) -> None:
         self.names = [n for n, _ in fields]
@@ -126,8 +131,30 @@ class _F32Group:
             lim is not None or s.bound is None
             for lim, s in zip(self.limits, self.specs, strict=True)
         )
+        # the compiled call's arguments: (bound or NaN, row length or 0, (2 tol)² or 0)
+        self.compiled = [
+            (
+                math.nan if s.bound is None else float(s.bound),
+                int(s.shape[-1] or 0) if s.unit_rows else 0,
+                rows or 0.0,
+            )
+            for s, rows in zip(self.specs, self.rows, strict=True)
+        ]
 
     def check(self, raws: tuple[Any, ...]) -> list[NDArray[Any]] | None:
+        if _f32_ok is None:
+            return self.check_numpy(raws)
+        out = []
+        for r, n, shape, (bound, row_len, row_limit) in zip(
+            raws, self.nbytes, self.shapes, self.compiled, strict=True
+        ):
+            if type(r) is not bytes or len(r) != n or not _f32_ok(r, bound, row_len, row_limit):
+                return None
+            out.append(np.ndarray(shape, _F4, r))  # a read-only view of the wire bytes
+        return out
+
+    def check_numpy(self, raws: tuple[Any, ...]) -> list[NDArray[Any]] | None:
+        """:meth:`check` without the compiled module."""
         out = []
         for r, n, shape, lim, rows in zip(
             raws, self.nbytes, self.shapes, self.limits, self.rows, strict=True
@@ -151,6 +178,26 @@ class _F32Group:
 
 _F4 = np.dtype("<f4")
 _sum = np.add.reduce
+
+
+def _compiled_check() -> Callable[[bytes, float, int, float], bool] | None:
+    """The compiled array check, or None (not built, or a big-endian host: it reads the wire's
+    little-endian bytes as they are)."""
+    if sys.byteorder != "little":
+        return None
+    try:
+        from handover._fastcodec import f32_ok
+    except ImportError:
+        return None
+    return f32_ok
+
+
+_f32_ok = _compiled_check()
+
+
+def compiled_checks() -> bool:
+    """Whether the float32 arrays are checked by the compiled module (else by numpy)."""
+    return _f32_ok is not None
 
 
 class _SmallInts:

@@ -31,8 +31,9 @@ SIZES = [(20_000, 1128), (4_000, 8192)]
 #: the router's queue to it fills and blocking congestion control has to hold the replay.
 SLOW_S = 0.0002
 #: The longest a test's subscriber stops reading, and the patience of its router and its
-#: replay with a full queue: longer than the test takes to cut the router.
-MAX_STALL_S = 60.0
+#: replay with a full queue: longer than the test takes to cut the router (0.4-1.2 s from the
+#: stall, with both cores loaded).
+MAX_STALL_S = 20.0
 
 _BURN = "while True: pass"
 

@@ -10,7 +10,7 @@ from typing import Annotated, Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from handover import codec
+from handover import codec, fast_decode
 from handover.k4abt import JOINT_NAMES, NUM_JOINTS
 from handover.msgs import Body, BodyFrame
 
@@ -135,6 +135,7 @@ def _parts(frame: BodyFrame) -> dict[str, Callable[[], object]]:
         ),
         "check: scalars, keys (both levels)": lambda: plan_frame({**scalar_fields, "body": None}),
         "check: float32 arrays (bound, unit rows, views)": lambda: group.check((pos, ori)),
+        "  the same by numpy alone (no handover._fastcodec)": lambda: group.check_numpy((pos, ori)),
         "  of which position bound on the raw bytes": lambda: pos[3::4].translate(None, allowed),
         "  of which the orientation view": lambda: np.ndarray((32, 4), f4, ori),
         "  of which float64 squares": lambda: np.square(q, dtype=np.float64),
@@ -186,12 +187,23 @@ def run(seconds: float = 1.0) -> dict[str, float]:
         # The JSON path without building its dicts from arrays: the most favourable to JSON.
         return _JsonFrame.model_validate(json.loads(json.dumps(as_dict)))
 
+    compiled = fast_decode._f32_ok
+
+    def ours_numpy() -> object:
+        # the same round trip with the float32 checks in numpy (as without the extension)
+        fast_decode._f32_ok = None
+        try:
+            return codec.decode(BodyFrame, codec.encode(frame))
+        finally:
+            fast_decode._f32_ok = compiled
+
     a = np.ones(96, dtype=np.float32)
     parts = _parts(frame)
     assert codec._fast_plan(BodyFrame) is not None and codec._fast_plan(BodyFrame)(obj)  # type: ignore[misc]
     fns: dict[str, Callable[[], object]] = {
         "numpy_small_reduction_us": a.max,
         "codec_roundtrip_us": ours,
+        "codec_roundtrip_numpy_checks_us": ours_numpy,
         "pydantic_roundtrip_us": pydantic_path,
         "encode_us": lambda: codec.encode(frame),
         "decode_validate_us": lambda: codec.decode(BodyFrame, wire),
@@ -211,6 +223,7 @@ def run(seconds: float = 1.0) -> dict[str, float]:
         best[k] = js_med[k] / js_med["ours"] * best["codec_roundtrip_us"]
     out = dict(best)
     out |= {
+        "compiled_checks": float(compiled is not None),
         "speedup_vs_json": best["json_roundtrip_us"] / best["codec_roundtrip_us"],
         "speedup_vs_json_wire_only": best["json_roundtrip_wire_only_us"]
         / best["codec_roundtrip_us"],
@@ -229,6 +242,14 @@ def main(seconds: float = 2.0) -> dict[str, float]:
     print(
         f"  msgpack codec      {r['codec_roundtrip_us']:7.1f} µs  (encode {r['encode_us']:.1f}, "
         f"decode+validate {r['decode_validate_us']:.1f})   target ≤ 20 µs"
+    )
+    print(
+        f"  same, float32 checks in numpy {r['codec_roundtrip_numpy_checks_us']:7.1f} µs  "
+        + (
+            "(what runs without the compiled handover._fastcodec)"
+            if r["compiled_checks"]
+            else "(handover._fastcodec is not built: both lines are numpy)"
+        )
     )
     print(
         f"  same, pydantic validation {r['pydantic_roundtrip_us']:7.1f} µs  "

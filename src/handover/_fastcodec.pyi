@@ -1,0 +1,3 @@
+"""Type stub of the compiled module (csrc/_fastcodec.cpp); see handover.fast_decode."""
+
+def f32_ok(raw: bytes, bound: float, row_len: int, row_limit: float) -> bool: ...
