@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import pytest
@@ -80,10 +81,16 @@ def test_main_prints_both_tables(
     monkeypatch.setattr(bench, "bench_controller", lambda: {"controller_us": 1.0})
     monkeypatch.setattr(bench, "bench_step", lambda: bench_step(n_steps=20, repeats=1))
     monkeypatch.setattr(bench, "run_fig9", lambda **kw: run_fig9(n_turns=0.1, ramp_s=0.1, **kw))
-    main()
+    figures = main()
     text = capsys.readouterr().out
     assert "controller" in text and "paper" in text and "follower RMSE" in text
     assert "Python reference (ArmControlLoop.tick)" in text and "floor" in text
+    # what `bench controller --json` prints: the same figures, JSON-able
+    step, fig9 = figures["step"], figures["fig9"]
+    assert isinstance(step, dict) and f"{step['python_step_us']:.2f}" in text
+    assert figures["controller"] == {"controller_us": 1.0}
+    assert isinstance(fig9, list) and len(fig9) == 2
+    json.dumps(figures)
 
 
 def test_step_bench_puts_both_paths_and_the_floors_side_by_side() -> None:

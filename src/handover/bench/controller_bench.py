@@ -384,8 +384,9 @@ def run_fig9(
     return result
 
 
-def main() -> None:
-    """Print the step benchmark, the controller's breakdown and the Fig. 9 figures as tables."""
+def main() -> dict[str, object]:
+    """Print the step benchmark, the controller's breakdown and the Fig. 9 figures as tables;
+    return them (``bench controller --json`` prints that)."""
     step = bench_step()
     print("One 1 kHz step, both arms (governor, controller, torque filter, dynamics): µs of CPU")
     print("per step, best of 7 interleaved runs of 2000 steps")
@@ -437,6 +438,7 @@ def main() -> None:
         f"{100 * r['leader_rmse_after_ramp_m']:.2f} cm, follower "
         f"{100 * r['follower_rmse_after_ramp_m']:.2f} cm)"
     )
+    return {"step": step, "controller": bench, "fig9": rows}
 
 
 if __name__ == "__main__":

@@ -54,8 +54,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     elif name == "controller":
         from handover.bench import controller_bench
 
-        controller_bench.main()
-        r = None
+        r = controller_bench.main()
     elif name == "loop-gaps":
         from handover.bench import loop_gaps_bench
 
