@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -21,17 +22,19 @@ from handover.tools.launcher import UpOptions, run_up
 CANDIDATE_SEEDS = range(1, 13)
 
 
-def lockstep_delivering_seeds(experiment: int, method: str, n: int = 3) -> list[int]:
+def lockstep_delivering_seeds(experiment: int, method: str, n: int = 3) -> Iterator[int]:
+    """The first ``n`` of them, each found only when the one before was not enough (the
+    distributed run usually delivers on the first)."""
     sc = load_scenario("default")
-    out = []
+    found = 0
     for seed in CANDIDATE_SEEDS:
         ls = run_handover(sc, experiment, seed, SimSettings(fusion=FusionParams(method=method)))
         if ls.success:
-            out.append(seed)
-            if len(out) == n:
-                break
-    assert out, f"the lockstep delivers on none of seeds {list(CANDIDATE_SEEDS)}"
-    return out
+            found += 1
+            yield seed
+            if found == n:
+                return
+    assert found, f"the lockstep delivers on none of seeds {list(CANDIDATE_SEEDS)}"
 
 
 @pytest.mark.slow
