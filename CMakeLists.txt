@@ -22,7 +22,8 @@ if(NOT HANDOVER_FASTARM MATCHES "^(AUTO|ON|OFF)$")
 endif()
 
 if(HANDOVER_FASTARM STREQUAL "OFF")
-  message(STATUS "handover._fastarm: not built (HANDOVER_FASTARM=OFF); the Python arm step runs")
+  message(STATUS "handover._fastarm, _fastcodec: not built (HANDOVER_FASTARM=OFF); the Python "
+                 "arm step and the decoder's numpy checks run")
   return()
 endif()
 

@@ -61,7 +61,10 @@ target_link_libraries(_fastarm PRIVATE ${BOOST_PYTHON_LIBRARY} ${PINOCCHIO_LIBRA
 set_target_properties(_fastarm PROPERTIES INSTALL_RPATH "$ORIGIN/../cmeel.prefix/lib"
                       BUILD_WITH_INSTALL_RPATH ON)
 
-# No pinocchio, no Eigen: the codec's checks alone. -ffp-contract=off as above (the squares and
-# sums in the order they are written).
+# The codec's checks use no pinocchio or Eigen, but are built in this sub-project, so they are
+# built (and installed) only when _fastarm's requirements are found and it compiles too.
+# -ffp-contract=off as above (the squares and sums in the order they are written);
+# -fno-fast-math: NaN must compare false, and no flush of subnormals to zero (a CXXFLAGS
+# -ffast-math would break both).
 nanobind_add_module(_fastcodec NOMINSIZE _fastcodec.cpp)
-target_compile_options(_fastcodec PRIVATE -ffp-contract=off)
+target_compile_options(_fastcodec PRIVATE -ffp-contract=off -fno-fast-math)

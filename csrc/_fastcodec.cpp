@@ -9,9 +9,13 @@
 //     (float32 to double is exact, and so is fabs);
 //   * unit rows: the sum over rows of (|row|^2 - 1)^2, each |row|^2 summed in double, against
 //     (2 tol)^2. numpy adds the squares and the deviations in its own order (a pairwise reduce,
-//     BLAS's dot), so the sums may differ from these in the last bits: by at most about 1e-11 of
-//     the bound for 32 rows within it. Accepting only below the bound less 1e-9 of it keeps every
-//     accepted payload one that coerce accepts; the sliver between goes to pydantic.
+//     BLAS's dot), so the sums may differ from these in the last bits. The row sums are numpy's
+//     bit for bit (float32 squares are exact in double, and a row of 4 is added left to right
+//     by both); the sum of the deviations' squares, non-negative terms in another order, differs
+//     by at most ~33 * 2^-53 (7e-15) of itself. Accepting only at or below the bound less 1e-9
+//     of it keeps every accepted payload one that coerce accepts; the sliver between goes to
+//     pydantic. (Were numpy to add a row in another order, each deviation could move by ~2e-16,
+//     which stays inside the margin for a unit tolerance above ~1.3e-6; ours is 1e-3.)
 // Little-endian wire bytes; the Python side uses this module only on a little-endian host.
 
 #include <cmath>
@@ -63,6 +67,6 @@ NB_MODULE(_fastcodec, m) {
   m.def("f32_ok", &f32_ok, nb::arg("raw"), nb::arg("bound"), nb::arg("row_len"),
         nb::arg("row_limit"),
         "True if every element of the little-endian float32 bytes is within ±bound (NaN: no "
-        "bound) and, with row_len > 0, the rows' squared-norm deviations' squares sum to less "
-        "than row_limit (by a margin of 1e-9 of it); False sends the payload to pydantic.");
+        "bound) and, with row_len > 0, the rows' squared-norm deviations' squares sum to at "
+        "most row_limit less 1e-9 of it; False sends the payload to pydantic.");
 }

@@ -11,6 +11,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
+from numpy.typing import NDArray
 from pydantic import BaseModel
 
 from handover import codec
@@ -437,54 +438,82 @@ def _coerce_accepts(spec: object, raw: bytes) -> bool:
     return True
 
 
+def _sequential_dev_sq(raw: bytes) -> float:
+    """The compiled check's sum, in its order: each row's squares left to right, then the
+    deviations' squares one by one."""
+    total = 0.0
+    for row in np.frombuffer(raw, np.float32).reshape(-1, 4).astype(np.float64):
+        r = 0.0
+        for x in row:
+            r += x * x
+        total += (r - 1.0) * (r - 1.0)
+    return total
+
+
+def _near_limit_orientations(tol: float, scales: NDArray[np.float64]) -> list[bytes]:
+    """Unit-quaternion rows stretched so the sum of squared deviations is ``scale²`` times
+    the limit (float32 rounding moves it by ~1e-7 of itself)."""
+    rng = np.random.default_rng(7)
+    out = []
+    for scale in scales:
+        q = rng.normal(size=(NUM_JOINTS, 4))
+        q /= np.linalg.norm(q, axis=1, keepdims=True)
+        dev = 2 * tol / math.sqrt(NUM_JOINTS) * scale * rng.choice([-1, 1], NUM_JOINTS)
+        out.append((q * np.sqrt(1 + dev)[:, None]).astype(np.float32).tobytes())
+    return out
+
+
 def test_the_compiled_array_check_is_coerces_less_a_sliver_at_the_unit_tolerance() -> None:
     """Orientations whose sum of squared deviations sweeps across (2 tol)², and positions
-    across the bound, NaN and infinities at every place: whatever the compiled check accepts,
-    coerce accepts; what it refuses that coerce accepts lies within 1e-9 of the limit."""
+    across the bound with NaN and infinities at the first, a middle and the last place:
+    whatever the compiled check accepts, coerce accepts; the unit rows' boundary is the limit
+    less 1e-9 of it, exactly (so the margin against numpy's order of summation is there)."""
     from handover import fast_decode
 
     if not fast_decode.compiled_checks():
         pytest.skip("handover._fastcodec is not built (the install's C++ build failed)")
+    f32_ok = fast_decode._f32_ok
+    assert f32_ok is not None
     specs = Body.array_specs
     ori, pos = specs["orientation_in_camera_wxyz"], specs["position_in_camera_m"]
     group = fast_decode._F32Group([("p", pos), ("o", ori)])
-    (_, _, _), (_, row_len, limit) = group.compiled
-    assert row_len == 4 and limit == pytest.approx((2 * ori.unit_tol) ** 2)
-    rng = np.random.default_rng(7)
-    both = refused_near = 0
-    # coarse across the limit, then within 1e-6 of it (float32 rounding moves the sum ~1e-7)
-    for scale in np.concatenate([np.linspace(0.9, 1.1, 201), np.linspace(1 - 1e-6, 1 + 1e-6, 600)]):
-        q = rng.normal(size=(NUM_JOINTS, 4))
-        q /= np.linalg.norm(q, axis=1, keepdims=True)
-        # every row's |q|² - 1 near ±2 tol / √32 · scale: the sum crosses the limit at 1
-        dev = 2 * ori.unit_tol / math.sqrt(NUM_JOINTS) * scale * rng.choice([-1, 1], NUM_JOINTS)
-        raw = (q * np.sqrt(1 + dev)[:, None]).astype(np.float32).tobytes()
-        fast = fast_decode._f32_ok(raw, math.nan, 4, limit)  # type: ignore[misc]
-        ref = _coerce_accepts(ori, raw)
-        assert not fast or ref, scale
+    (bound, p_rows, _), (o_bound, row_len, limit) = group.compiled
+    assert (bound, p_rows) == (pos.bound, 0) and math.isnan(o_bound) and row_len == 4
+    assert limit == (2 * ori.unit_tol) ** 2  # the very number coerce compares with
+    # against coerce, at the spec's own limit: coarse across it, then within ~2e-6 of it
+    scales = np.concatenate([np.linspace(0.9, 1.1, 201), np.linspace(1 - 1e-6, 1 + 1e-6, 600)])
+    both = refused = 0
+    for raw in _near_limit_orientations(ori.unit_tol, scales):
+        fast, ref = f32_ok(raw, o_bound, row_len, limit), _coerce_accepts(ori, raw)
+        assert not fast or ref
         both += fast and ref
-        if ref and not fast:
-            q32 = np.frombuffer(raw, np.float32).reshape(-1, 4).astype(np.float64)
-            s = float(np.sum((np.sum(q32 * q32, axis=1) - 1) ** 2))
-            assert s > limit * (1 - 1e-8)
-            refused_near += 1
+        refused += ref and not fast
     assert 300 < both < 600  # the accepting side was exercised as well as the refusing one
-    assert refused_near <= 2
-    # the bound, exactly: 10 m passes, the next float32 and NaN/inf anywhere do not
-    for value in (10.0, -10.0, np.nextafter(np.float32(10), np.float32(11)), np.nan, np.inf):
+    assert refused <= 2  # only within the 1e-9 sliver
+    # the boundary itself: a limit that puts each payload's own sum a hair (1e-13) inside
+    # the margin is accepted, a hair outside refused (without the margin both would pass)
+    margin = 1 - 1e-9
+    for raw in _near_limit_orientations(ori.unit_tol, np.linspace(0.5, 1.0, 50)):
+        s = _sequential_dev_sq(raw)
+        assert f32_ok(raw, math.nan, 4, s / margin * (1 + 1e-13))
+        assert not f32_ok(raw, math.nan, 4, s / margin * (1 - 1e-13))
+    # the bound, exactly: 10 m passes, the next float32, NaN and ±inf anywhere do not
+    nxt = np.nextafter(np.float32(10), np.float32(11))
+    for value in (10.0, -10.0, -0.0, nxt, -nxt, np.nan, np.inf, -np.inf):
         for i in (0, 17, NUM_JOINTS * 3 - 1):
             p = np.zeros(NUM_JOINTS * 3, np.float32)
             p[i] = value
             raw = p.tobytes()
-            fast = fast_decode._f32_ok(raw, 10.0, 0, 0.0)  # type: ignore[misc]
+            fast = f32_ok(raw, bound, p_rows, 0.0)
             assert fast == _coerce_accepts(pos, raw) == (abs(float(p[i])) <= 10.0), (value, i)
     q = np.tile(np.array([1, 0, 0, 0], np.float32), (NUM_JOINTS, 1))
-    for bad in (np.nan, np.inf, 2.0):
-        q2 = q.copy()
-        q2[9, 2] = bad
-        assert not fast_decode._f32_ok(q2.tobytes(), math.nan, 4, limit)  # type: ignore[misc]
-    assert not fast_decode._f32_ok(b"\0" * 7, math.nan, 0, 0.0)  # type: ignore[misc]
-    assert not fast_decode._f32_ok(b"\0" * 12, math.nan, 4, limit)  # type: ignore[misc]
+    for bad in (np.nan, np.inf, -np.inf, 2.0):
+        for row, col in ((0, 0), (9, 2), (NUM_JOINTS - 1, 3)):
+            q2 = q.copy()
+            q2[row, col] = bad
+            assert not f32_ok(q2.tobytes(), o_bound, row_len, limit), (bad, row, col)
+    assert not f32_ok(b"\0" * 7, math.nan, 0, 0.0)  # not whole float32s
+    assert not f32_ok(b"\0" * 12, math.nan, 4, limit)  # not whole rows
 
 
 def test_the_fast_path_serves_the_body_frame_and_leaves_validators_to_pydantic() -> None:
@@ -526,5 +555,8 @@ def test_without_the_compiled_module_the_numpy_checks_run(monkeypatch: pytest.Mo
     monkeypatch.setattr(fast_decode, "_f32_ok", fast_decode._compiled_check())
     assert not fast_decode.compiled_checks()
     frame = make_frame()
-    back = codec.decode(BodyFrame, codec.encode(frame))
+    wire = codec.encode(frame)
+    plan = fast_decode.build_plan(BodyFrame)
+    assert plan is not None and plan(codec.decode_any(wire)) is not None  # the fast path took it
+    back = codec.decode(BodyFrame, wire)
     assert back.model_dump(mode="json") == frame.model_dump(mode="json")

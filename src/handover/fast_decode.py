@@ -73,6 +73,8 @@ def fusable(spec: ArraySpec) -> bool:
     """A float32 array of fixed shape whose only checks are ``bound`` and ``unit_rows``."""
     if spec.dtype != "float32" or spec._free or spec.lo is not None or spec.hi is not None:
         return False
+    if spec.bound is not None and math.isnan(spec.bound):
+        return False  # coerce rejects every array against it; NaN means "no bound" below
     return spec.bound is not None or spec.unit_rows
 
 
