@@ -560,3 +560,14 @@ def test_without_the_compiled_module_the_numpy_checks_run(monkeypatch: pytest.Mo
     assert plan is not None and plan(codec.decode_any(wire)) is not None  # the fast path took it
     back = codec.decode(BodyFrame, wire)
     assert back.model_dump(mode="json") == frame.model_dump(mode="json")
+
+
+def test_a_nan_bound_gets_no_fast_check() -> None:
+    """coerce rejects every array against a NaN bound; the compiled check reads NaN as "no
+    bound", so such a spec must stay with coerce (none of ours has one)."""
+    from handover.fast_decode import fusable
+    from handover.msgs.base import ArraySpec
+
+    assert fusable(ArraySpec("float32", (4, 3), bound=10.0))
+    assert not fusable(ArraySpec("float32", (4, 3), bound=math.nan))
+    assert not fusable(ArraySpec("float32", (4, 4), bound=math.nan, unit_rows=True))
