@@ -571,3 +571,17 @@ def test_a_nan_bound_gets_no_fast_check() -> None:
     assert fusable(ArraySpec("float32", (4, 3), bound=10.0))
     assert not fusable(ArraySpec("float32", (4, 3), bound=math.nan))
     assert not fusable(ArraySpec("float32", (4, 4), bound=math.nan, unit_rows=True))
+
+
+def test_the_compiled_checks_are_built_whenever_the_compiled_arm_step_is() -> None:
+    """The two modules come from one build step (CMakeLists.txt): where the arm step was
+    built, a missing codec module is a broken build, not a machine without a compiler, and
+    the skips of the compiled-check tests above would hide it."""
+    import importlib.util
+    import sys
+
+    from handover import fast_decode
+
+    if importlib.util.find_spec("handover._fastarm") is None:
+        pytest.skip("neither compiled module is built (the install's C++ build failed)")
+    assert sys.byteorder != "little" or fast_decode.compiled_checks()
