@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -19,11 +20,12 @@ from tests.helpers import wait_until
 
 #: The router's patience with a full queue, shortened from zenoh's 5 s to keep the test short.
 ROUTER_WAIT_S = 1.0
-#: The longest the subscriber stops reading. It stops until the publisher is done, which its
-#: blocking ``put`` can only be once the router has given up on the stalled link (or, if the
-#: sockets on the way held everything, never blocked): a fixed stall raced the fill of the
-#: buffers on a busy machine (CI: no close within 20 s of a 3 s stall).
+#: The longest the subscriber stops reading, and the publisher publishes. It stops until the
+#: publisher is done, which is once the router has given up on the stalled link: a fixed stall
+#: raced the fill of the buffers on a busy machine (CI: no close within 20 s of a 3 s stall).
 MAX_STALL_S = 30.0
+#: At most this many 8 kB messages (800 MB) are published waiting for the close.
+MAX_MESSAGES = 100_000
 
 
 @pytest.fixture
@@ -73,14 +75,27 @@ def test_a_subscriber_stalled_past_the_routers_patience_loses_its_link_and_the_w
     )
     try:
         wait_until(lambda: bool(pub.matching_status.matching), 10, "the subscriber")
-        n = 4000  # 32 MB: more than the sockets on the way hold
+        # Publish until a put blocks, not a fixed amount: the sockets on the way hold what the
+        # kernel lets them grow to (a receive buffer may reach 32 MB here, net.ipv4.tcp_rmem),
+        # and a fixed 32 MB once fitted, so no put blocked and no link closed (CI, stop 23). A
+        # put that blocks half the router's patience means its queue to the stalled subscriber
+        # is full and it is waiting: it closes that link, and the put returns. (The watch
+        # itself cannot end the loop: the stalled session reads the close only once it reads.)
+        n, blocked = 0, False
+        deadline = time.monotonic() + MAX_STALL_S
         try:
-            for i in range(n):
-                pub.put(i.to_bytes(8, "little") + bytes(8184))
+            while not blocked and n < MAX_MESSAGES and time.monotonic() < deadline:
+                t0 = time.monotonic()
+                pub.put(n.to_bytes(8, "little") + bytes(8184))
+                blocked = time.monotonic() - t0 >= ROUTER_WAIT_S / 2
+                n += 1
         finally:
             published.set()
+        assert blocked, f"{n} puts, none held back by the router"
         assert stalled.is_set()
-        wait_until(lambda: watch.closed >= 1, 20, "the router to close the stalled link")
+        wait_until(
+            lambda: watch.closed >= 1, 20, f"the router to close the stalled link ({n} sent)"
+        )
         wait_until(lambda: watch.opened >= 1, 20, "the client to reconnect")
         # what the router had queued for it went with the link; what it did get is in order
         assert len(got) < n
