@@ -1,7 +1,8 @@
-# Builds handover._fastarm, the compiled 1 kHz arm step, and handover._fastcodec, the fast
-# decoder's array checks (csrc/), for scikit-build-core (pyproject.toml). Both are optional:
-# without them the simulation runs the Python step (handover.sim.fast_arm says so once) and the
-# decoder its numpy checks. So the build runs as a sub-project at configure time and
+# Builds handover._fastarm, the compiled 1 kHz arm step, handover._fastgeom, the simulated
+# sensors' occlusion rays, and handover._fastcodec, the fast decoder's array checks (csrc/), for
+# scikit-build-core (pyproject.toml). All are optional: without them the simulation runs the
+# Python step (handover.sim.fast_arm says so once) and numpy rays, and the decoder its numpy
+# checks. So the build runs as a sub-project at configure time and
 # a failure there (no C++17 compiler, no Python headers, out of memory, ...) is a warning and a
 # wheel without the module, unless HANDOVER_FASTARM=ON asks for it (then the failure is fatal):
 #   pip install -e . -C cmake.define.HANDOVER_FASTARM=ON     (or the environment variable)
@@ -22,8 +23,8 @@ if(NOT HANDOVER_FASTARM MATCHES "^(AUTO|ON|OFF)$")
 endif()
 
 if(HANDOVER_FASTARM STREQUAL "OFF")
-  message(STATUS "handover._fastarm, _fastcodec: not built (HANDOVER_FASTARM=OFF); the Python "
-                 "arm step and the decoder's numpy checks run")
+  message(STATUS "handover._fastarm, _fastgeom, _fastcodec: not built (HANDOVER_FASTARM=OFF); "
+                 "the Python arm step, numpy rays and the decoder's numpy checks run")
   return()
 endif()
 
@@ -44,11 +45,11 @@ endif()
 file(GLOB built "${sub}/_fast*.so" "${sub}/_fast*.pyd")
 if(rc EQUAL 0 AND built)
   install(FILES ${built} DESTINATION handover)
-  message(STATUS "handover._fastarm, _fastcodec: built (${built})")
+  message(STATUS "handover._fastarm, _fastgeom, _fastcodec: built (${built})")
 elseif(HANDOVER_FASTARM STREQUAL "ON")
   message(FATAL_ERROR "handover._fastarm: the build failed (see above); HANDOVER_FASTARM=ON")
 else()
-  message(WARNING "handover._fastarm: the build failed (see above); installing without it and "
-                  "_fastcodec, the simulation runs the Python arm step and the decoder its "
-                  "numpy checks (HANDOVER_FASTARM=ON makes this fatal)")
+  message(WARNING "handover._fastarm: the build failed (see above); installing without it, "
+                  "_fastgeom and _fastcodec: the simulation runs the Python arm step and numpy "
+                  "rays, the decoder its numpy checks (HANDOVER_FASTARM=ON makes this fatal)")
 endif()

@@ -1,5 +1,6 @@
 # handover._fastarm: the compiled 1 kHz step of the lockstep simulation
-# (src/handover/_fastarm.cpp); handover._fastcodec: the fast decoder's float32 array checks
+# (src/handover/_fastarm.cpp); handover._fastgeom: the simulated sensors' occlusion rays
+# (src/handover/_fastgeom.cpp); handover._fastcodec: the fast decoder's float32 array checks
 # (_fastcodec.cpp, here rather than in the package: the simulation does not run it, so it is no
 # part of the sweeps' code version).
 # Built as a sub-project by ../CMakeLists.txt, which lets the install go on without it when the
@@ -68,3 +69,8 @@ set_target_properties(_fastarm PROPERTIES INSTALL_RPATH "$ORIGIN/../cmeel.prefix
 # -ffast-math would break both).
 nanobind_add_module(_fastcodec NOMINSIZE _fastcodec.cpp)
 target_compile_options(_fastcodec PRIVATE -ffp-contract=off -fno-fast-math)
+
+# The simulated sensors' occlusion geometry: no pinocchio either, built here for the same reason;
+# its source sits in the package, like _fastarm's, so the sweeps' code version hashes it.
+nanobind_add_module(_fastgeom NOMINSIZE ../src/handover/_fastgeom.cpp)
+target_compile_options(_fastgeom PRIVATE -ffp-contract=off -fno-fast-math)

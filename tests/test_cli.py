@@ -98,6 +98,25 @@ def test_bench_table1_rejects_unknown_method(capsys) -> None:  # type: ignore[no
     assert "valid" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(
+    ("argv", "says"),
+    [
+        (["bench", "controller", "--seconds", "5"], "bench controller takes no --seconds"),
+        (["bench", "table1", "--rate", "30"], "bench table1 takes no --rate"),
+        (["bench", "codec", "-n", "10"], "bench codec takes no -n"),
+        (["bench", "codec", "--seconds", "0"], "--seconds must be > 0"),
+    ],
+)
+def test_bench_refuses_an_option_it_would_ignore(
+    argv: list[str], says: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert says in err
+    if "takes no" in says:
+        assert "it is for:" in err  # which benches do take it
+
+
 def _cli_cases(tmp: Path) -> list[list[str]]:
     (tmp / "not.mcap").write_text("hello, I am not an MCAP file\n")
     (tmp / "bad.toml").write_text(

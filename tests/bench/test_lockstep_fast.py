@@ -1,10 +1,11 @@
-"""The lockstep simulation on the compiled arm step gives the reference's handovers.
+"""The lockstep simulation on its compiled parts gives the reference's handovers.
 
 The same seeds (experiments 1-4, two fusion methods and one single sensor; deliveries and
-failures both) run once with ``arm_step="python"`` (the reference: the Python loop, one tick
-per simulated ms) and once with ``arm_step="compiled"`` (the C++ step in batches up to the next
-event). Equal: verdict, reason, duration, simulated time, planner events, every counter; the
-arm joints at every planner tick within 1e-9 rad.
+failures both) run once on the reference (``arm_step="python"``: the Python loop, one tick per
+simulated ms; and the sensors' occlusion rays in numpy) and once on the fast path
+(``arm_step="compiled"``: the C++ step in batches up to the next event; the rays in
+:mod:`handover._fastgeom`). Equal: verdict, reason, duration, simulated time, planner events,
+every counter; the arm joints at every planner tick within 1e-9 rad.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import pytest
 from handover.bench.lockstep import HandoverResult, SimSettings, run_handover
 from handover.bench.table1 import seed_for
 from handover.perception.fusion import FusionParams
-from handover.sim import fast_arm
+from handover.sim import fast_arm, geometry
 from handover.sim.scenario import load_scenario
 
 pytestmark = [
@@ -26,6 +27,7 @@ pytestmark = [
         fast_arm.compiled_step_error() is not None,
         reason=f"compiled step unavailable: {fast_arm.compiled_step_error()}",
     ),
+    pytest.mark.skipif(not geometry.compiled_geometry(), reason="handover._fastgeom is not built"),
 ]
 
 SC = load_scenario("default")
@@ -35,7 +37,13 @@ CASES = [(m, e) for m in ("weighted", "kalman", "top") for e in (1, 2, 3, 4)]
 @cache
 def run(method: str, experiment: int, arm_step: str) -> HandoverResult:
     settings = SimSettings(fusion=FusionParams(method=method), arm_step=arm_step)  # type: ignore[arg-type]
-    return run_handover(SC, experiment, seed_for(0, experiment, 0), settings, trace=True)
+    fast_rays = geometry._compiled
+    if arm_step == "python":
+        geometry._compiled = None  # the reference rays too (numpy)
+    try:
+        return run_handover(SC, experiment, seed_for(0, experiment, 0), settings, trace=True)
+    finally:
+        geometry._compiled = fast_rays
 
 
 @pytest.mark.parametrize(("method", "experiment"), CASES)

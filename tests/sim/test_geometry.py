@@ -1,4 +1,8 @@
-"""Occlusion geometry: rays against capsules and oriented boxes."""
+"""Occlusion geometry: rays against capsules and oriented boxes.
+
+Every test runs on both implementations (the ``geometry`` fixture): numpy, the specification,
+and :mod:`handover._fastgeom`, the compiled one the simulation takes when it is built.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +12,8 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
+from handover.sim import geometry as geometry_module
+from handover.sim.fast_arm import compiled_step_error
 from handover.sim.geometry import Boxes, Capsules, cast_rays, points_inside
 
 ORIGIN = np.zeros(3)
@@ -25,6 +31,16 @@ def box(center, half, rotation=None) -> Boxes:
 
 BAR = capsule((1.0, -1.0, 0.0), (1.0, 1.0, 0.0), 0.1)  # along y through x = 1
 WALL = box((1.0, 0.0, 0.0), (0.1, 0.5, 0.5))  # x from 0.9 to 1.1
+
+
+@pytest.fixture(autouse=True, params=["numpy", "compiled"])
+def geometry(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
+    """The default path of cast_rays / points_inside, set to each implementation in turn."""
+    if request.param == "numpy":
+        monkeypatch.setattr(geometry_module, "_compiled", None)
+    elif not geometry_module.compiled_geometry():
+        pytest.skip("handover._fastgeom is not built")
+    return str(request.param)
 
 
 # -- capsules -------------------------------------------------------------------------------------
@@ -218,3 +234,82 @@ def test_points_inside_boxes_and_capsules() -> None:
     )
     assert points_inside(pts, caps, boxes).tolist() == [True, True, False, True, True, False, False]
     assert points_inside(pts, NO_CAPS, NO_BOXES).tolist() == [False] * len(pts)
+
+
+# -- the compiled implementation against numpy's --------------------------------------------------
+
+
+def _random_scene(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, Capsules, Boxes]:
+    """A sensor, 60 rays and a clutter of capsules and boxes the rays pass near and through,
+    with the degenerate cases: a zero-length capsule, a box face through the origin's plane,
+    rays along a box axis, a target at the origin."""
+    origin = rng.uniform(-0.2, 0.2, 3)
+    targets = rng.uniform(-1.0, 1.0, (60, 3)) + np.array([2.0, 0.0, 0.0])
+    targets[0] = origin  # zero-length ray
+    targets[1] = origin + np.array([1.0, 0.0, 0.0])  # along the axis-aligned box's x
+    n_c = 12
+    a = rng.uniform(-0.8, 0.8, (n_c, 3)) + np.array([1.2, 0.0, 0.0])
+    b = a + rng.normal(0.0, 0.3, (n_c, 3))
+    b[0] = a[0]  # a sphere
+    caps = Capsules(a, b, rng.uniform(0.02, 0.2, n_c))
+    n_b = 4
+    R = Rotation.from_rotvec(rng.normal(0.0, 1.0, (n_b, 3))).as_matrix()
+    R[0] = np.eye(3)
+    centers = rng.uniform(-0.6, 0.6, (n_b, 3)) + np.array([1.4, 0.0, 0.0])
+    centers[0] = np.array([1.4, origin[1] + 0.3, origin[2]])  # its face y = origin's y
+    half = rng.uniform(0.05, 0.4, (n_b, 3))
+    half[0, 1] = 0.3
+    return origin, targets, caps, Boxes(centers, R, half)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_compiled_rays_and_points_are_numpys(geometry: str, seed: int) -> None:
+    if geometry == "numpy":
+        pytest.skip("compares the compiled implementation with numpy's")
+    rng = np.random.default_rng(seed)
+    origin, targets, caps, boxes = _random_scene(rng)
+    ignore = rng.random((len(targets), len(caps))) < 0.2
+    for margin in (0.0, 0.02, 0.5):
+        for msk in (None, ignore):
+            for c, bx in ((caps, boxes), (caps, NO_BOXES), (NO_CAPS, boxes)):
+                ref = cast_rays(origin, targets, c, bx, msk, margin, compiled=False)
+                got = cast_rays(origin, targets, c, bx, msk, margin, compiled=True)
+                assert np.array_equal(got.blocked, ref.blocked)
+                # equal but for BLAS's last bits in numpy's ray-capsule products
+                np.testing.assert_allclose(got.first_hit_m, ref.first_hit_m, rtol=0, atol=1e-12)
+    pts = np.vstack([targets, rng.uniform(-0.5, 0.5, (200, 3)) + np.array([1.3, 0.0, 0.0])])
+    for c, bx in ((caps, boxes), (caps, NO_BOXES), (NO_CAPS, boxes), (NO_CAPS, NO_BOXES)):
+        assert np.array_equal(
+            points_inside(pts, c, bx, compiled=True), points_inside(pts, c, bx, compiled=False)
+        )
+
+
+def test_compiled_geometry_says_when_it_is_not_built(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(geometry_module, "_compiled", None)
+    with pytest.raises(RuntimeError, match="_fastgeom is not built"):
+        cast_rays(ORIGIN, np.array([[1.0, 0.0, 0.0]]), BAR, WALL, compiled=True)
+    with pytest.raises(RuntimeError, match="_fastgeom is not built"):
+        points_inside(ORIGIN[None], BAR, WALL, compiled=True)
+    assert not cast_rays(ORIGIN, np.array([[0.5, 0.0, 0.0]]), BAR, WALL).blocked[0]
+
+
+def test_compiled_geometry_is_built_wherever_the_compiled_arm_step_is() -> None:
+    """The same CMake sub-project builds both: a skip above cannot hide a broken build."""
+    if compiled_step_error() is not None:
+        pytest.skip(f"the compiled arm step is not built either: {compiled_step_error()}")
+    assert geometry_module._load_compiled() is not None
+
+
+def test_compiled_geometry_rejects_mis_shaped_arrays(geometry: str) -> None:
+    if geometry == "numpy":
+        pytest.skip("the compiled module's own argument checks")
+    fast = geometry_module._compiled
+    assert fast is not None
+    z3, z1, r0 = np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3, 3))
+    with pytest.raises(ValueError, match="targets must be"):
+        fast.first_hits(ORIGIN, np.zeros((2, 2)), z3, z3, z1, None, z3, r0, z3, 0.0)
+    with pytest.raises(ValueError, match="ignore must be"):
+        fast.first_hits(
+            ORIGIN, np.ones((2, 3)), BAR.a, BAR.b, BAR.r, np.zeros((3, 1), bool),
+            z3, r0, z3, 0.0,
+        )  # fmt: skip

@@ -24,15 +24,32 @@ BENCHES = (
 )
 
 
+#: The benches that take each measuring option (the rest would ignore it: refused instead).
+TAKES = {
+    "--seconds": ("codec", "pipeline", "recorder", "loop-gaps"),
+    "--rate": ("hop", "recorder", "loop-gaps"),
+    "-n": ("hop",),
+}
+
+
+def _seconds(args: argparse.Namespace, default: float) -> float:
+    return float(args.seconds) if args.seconds is not None else default
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     name = args.which
     if name != "sweep" and args.file is not None:
         raise UsageError(f"bench {name} takes no file argument (got {args.file!r})")
+    for flag, benches in TAKES.items():
+        if getattr(args, flag.lstrip("-")) is not None and name not in benches:
+            raise UsageError(f"bench {name} takes no {flag}; it is for: {', '.join(benches)}")
+    if args.seconds is not None and not args.seconds > 0:
+        raise UsageError(f"--seconds must be > 0 (got {args.seconds})")
     r: object
     if name == "codec":
         from handover.bench import codec_bench
 
-        r = codec_bench.main(args.seconds)
+        r = codec_bench.main(_seconds(args, 2.0))
     elif name == "hop":
         from handover.bench import hop_bench
 
@@ -40,13 +57,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
     elif name == "recorder":
         from handover.bench import recorder_bench
 
-        r = recorder_bench.main(
-            args.seconds if args.seconds != 2.0 else 4.0, args.rate or 10_000.0, args.queue_mb
-        )
+        r = recorder_bench.main(_seconds(args, 4.0), args.rate or 10_000.0, args.queue_mb)
     elif name == "pipeline":
         from handover.bench import pipeline_bench
 
-        r = pipeline_bench.main(args.seconds if args.seconds != 2.0 else 10.0)
+        r = pipeline_bench.main(_seconds(args, 10.0))
     elif name == "fusion":
         from handover.bench import fusion_bench
 
@@ -58,8 +73,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     elif name == "loop-gaps":
         from handover.bench import loop_gaps_bench
 
-        secs = args.seconds if args.seconds != 2.0 else 20.0
-        r = loop_gaps_bench.main(secs, args.rate or 1000.0)
+        r = loop_gaps_bench.main(_seconds(args, 20.0), args.rate or 1000.0)
     elif name == "sweep":
         return cmd_sweep(args)
     else:
@@ -179,9 +193,9 @@ def register(add: Add) -> None:
     sp.add_argument(
         "--seconds",
         type=float,
-        default=2.0,
+        default=None,
         help="measuring time: codec (2), pipeline (10), loop-gaps (20 per loop); recorder: "
-        "flood length (4)",
+        "flood length (4); the other benches take none",
     )
     sp.add_argument(
         "--rate",

@@ -4,11 +4,17 @@ Every test is "does the segment from the sensor to a point pass through a primit
 distance along the ray of the first contact (the occluder's depth, which the sensor model needs
 for mixed-depth flicker). Capsules model limbs and arm links; oriented boxes model the carried
 box and ladder parts.
+
+:func:`cast_rays` and :func:`points_inside` run the compiled :mod:`handover._fastgeom` when it is
+built (one call per sensor frame instead of some forty numpy calls; ``compiled=None``), else the
+numpy functions below, which are the specification: the compiled code does the same arithmetic in
+the same order, and only numpy's matrix products (BLAS) may differ from it in the last bits.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from types import ModuleType
 
 import numpy as np
 from numpy.typing import NDArray
@@ -20,10 +26,35 @@ __all__ = [
     "Capsules",
     "RayHits",
     "cast_rays",
+    "compiled_geometry",
     "points_inside",
     "segment_box_hits",
     "segment_capsule_hits",
 ]
+
+
+def _load_compiled() -> ModuleType | None:
+    try:
+        from handover import _fastgeom
+    except ImportError:  # not built (HANDOVER_FASTARM=OFF, or the build failed): numpy
+        return None
+    return _fastgeom
+
+
+_compiled: ModuleType | None = _load_compiled()
+
+
+def compiled_geometry() -> bool:
+    """Whether :func:`cast_rays` and :func:`points_inside` run compiled by default."""
+    return _compiled is not None
+
+
+def _use(compiled: bool | None) -> ModuleType | None:
+    if compiled is None or compiled is False:
+        return _compiled if compiled is None else None
+    if _compiled is None:
+        raise RuntimeError("handover._fastgeom is not built: compiled geometry is unavailable")
+    return _compiled
 
 
 @dataclass(frozen=True, slots=True)
@@ -145,16 +176,40 @@ def cast_rays(
     boxes: Boxes,
     ignore: NDArray[np.bool_] | None = None,
     end_margin_m: float = 0.0,
+    *,
+    compiled: bool | None = None,
 ) -> RayHits:
-    """Which segments origin→target are blocked, and at what depth the first occluder is."""
+    """Which segments origin→target are blocked, and at what depth the first occluder is.
+
+    ``compiled``: None runs :mod:`handover._fastgeom` when built, else numpy; True requires
+    it; False runs numpy (the reference)."""
+    fast = _use(compiled)
+    if fast is not None:
+        first = fast.first_hits(
+            _f64(origin), _f64(targets), _f64(caps.a), _f64(caps.b), _f64(caps.r),
+            None if ignore is None else np.ascontiguousarray(ignore, dtype=bool),
+            _f64(boxes.center), _f64(boxes.rotation), _f64(boxes.half_extent),
+            float(end_margin_m),
+        )  # fmt: skip
+        return RayHits(np.isfinite(first), first)
     hc = segment_capsule_hits(origin, targets, caps, ignore, end_margin_m)
     hb = segment_box_hits(origin, targets, boxes, end_margin_m)
     first = np.minimum(hc, hb)
     return RayHits(np.isfinite(first), first)
 
 
-def points_inside(points: FloatArray, caps: Capsules, boxes: Boxes) -> NDArray[np.bool_]:
-    """Which points lie inside any capsule or box (occupied space)."""
+def points_inside(
+    points: FloatArray, caps: Capsules, boxes: Boxes, *, compiled: bool | None = None
+) -> NDArray[np.bool_]:
+    """Which points lie inside any capsule or box (occupied space); ``compiled`` as in
+    :func:`cast_rays`."""
+    fast = _use(compiled)
+    if fast is not None:
+        out: NDArray[np.bool_] = fast.inside(
+            _f64(points), _f64(caps.a), _f64(caps.b), _f64(caps.r),
+            _f64(boxes.center), _f64(boxes.rotation), _f64(boxes.half_extent),
+        )  # fmt: skip
+        return out
     inside = np.zeros(points.shape[0], dtype=bool)
     if len(boxes):
         local = np.einsum("bji,pbj->pbi", boxes.rotation, points[:, None, :] - boxes.center[None])
@@ -168,3 +223,7 @@ def points_inside(points: FloatArray, caps: Capsules, boxes: Boxes) -> NDArray[n
         dist2 = np.einsum("pcj,pcj->pc", points[:, None, :] - closest, points[:, None, :] - closest)
         inside |= (dist2 < caps.r[None] ** 2).any(axis=1)
     return inside
+
+
+def _f64(a: FloatArray) -> FloatArray:
+    return np.ascontiguousarray(a, dtype=np.float64)
