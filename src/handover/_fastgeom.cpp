@@ -1,6 +1,9 @@
-// handover._fastgeom: the occlusion geometry of the simulated sensors (handover.sim.geometry)
-// in one compiled call per sensor frame, instead of some forty numpy calls on (rays x
-// primitives) arrays of a few hundred elements each, where numpy's per-call cost dominates.
+// handover._fastgeom: the geometry of the simulated scene in one compiled call per sensor frame
+// each, instead of dozens of numpy calls on arrays of a few hundred elements, where numpy's
+// per-call cost dominates:
+//   * the occlusion rays of the simulated sensors (handover.sim.geometry);
+//   * the receiver's 32 joints and their frames from its posture (handover.sim.human,
+//     ReceiverModel.joints after _posture, which keeps its trigonometry in numpy).
 //
 // The numpy functions in handover.sim.geometry are the specification and the fallback; these
 // compute the same quantities with the same operations in the same order (-ffp-contract=off:
@@ -11,6 +14,7 @@
 
 #include <cmath>
 #include <cstddef>
+#include <cstdint>
 #include <limits>
 #include <optional>
 #include <stdexcept>
@@ -219,6 +223,175 @@ nb::ndarray<nb::numpy, bool, nb::ndim<1>> inside(Mat3 points, Mat3 caps_a, Mat3 
   return nb::ndarray<nb::numpy, bool, nb::ndim<1>>(out, {n}, owner);
 }
 
+// -- the receiver's body (handover.sim.human) -----------------------------------------------
+
+constexpr std::size_t kJoints = 32;
+
+inline void cross3(const double* a, const double* b, double* out) {
+  out[0] = a[1] * b[2] - a[2] * b[1];
+  out[1] = a[2] * b[0] - a[0] * b[2];
+  out[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+// human._two_link_elbow
+void two_link_elbow(const double* shoulder, const double* wrist, double l1, double l2,
+                    const double* outward, double* out) {
+  const double d[3] = {wrist[0] - shoulder[0], wrist[1] - shoulder[1], wrist[2] - shoulder[2]};
+  const double norm_d = std::sqrt(dot3(d, d));
+  double D = norm_d;
+  const double lo = std::fabs(l1 - l2) + 1e-3;
+  D = D >= lo ? D : lo;  // max(D, lo): Python's max keeps the first on ties
+  const double hi = l1 + l2 - 1e-4;
+  D = hi < D ? hi : D;  // min(D, hi)
+  const double den = maxd(norm_d, 1e-9);
+  const double u[3] = {d[0] / den, d[1] / den, d[2] / den};
+  const double a = (l1 * l1 - l2 * l2 + D * D) / (2 * D);
+  const double h = std::sqrt(maxd(l1 * l1 - a * a, 0.0));
+  double pref[3] = {0.0 + 0.35 * outward[0], 0.0 + 0.35 * outward[1], -1.0 + 0.35 * outward[2]};
+  const double pu = dot3(pref, u);
+  for (int j = 0; j < 3; ++j) pref[j] = pref[j] - pu * u[j];
+  const double n = std::sqrt(dot3(pref, pref));
+  if (n > 1e-9) {
+    for (double& v : pref) v = v / n;
+  } else {
+    pref[0] = 0.0;
+    pref[1] = 0.0;
+    pref[2] = -1.0;
+  }
+  for (int j = 0; j < 3; ++j) out[j] = (shoulder[j] + a * u[j]) + h * pref[j];
+}
+
+// spatial.matrices_to_wxyz for one matrix with columns x, y, z (Shepperd's method).
+void columns_to_wxyz(const double* x, const double* y, const double* z, double* q) {
+  // R[i][j] = column j's component i
+  const double m00 = x[0], m11 = y[1], m22 = z[2];
+  const double r21 = y[2], r12 = z[1], r02 = z[0], r20 = x[2], r10 = x[1], r01 = y[0];
+  const double tr = m00 + m11 + m22;
+  int k = 0;  // np.argmax: the first of equal maxima
+  double best = tr;
+  if (m00 > best) { k = 1; best = m00; }
+  if (m11 > best) { k = 2; best = m11; }
+  if (m22 > best) { k = 3; best = m22; }
+  const double diag[4] = {tr, 2 * m00 - tr, 2 * m11 - tr, 2 * m22 - tr};
+  const double s = std::sqrt(maxd(1.0 + diag[k], 1e-12)) * 2;
+  const double w0 = 0.25 * s;
+  switch (k) {
+    case 0: q[0] = w0; q[1] = (r21 - r12) / s; q[2] = (r02 - r20) / s; q[3] = (r10 - r01) / s; break;
+    case 1: q[0] = (r21 - r12) / s; q[1] = w0; q[2] = (r01 + r10) / s; q[3] = (r02 + r20) / s; break;
+    case 2: q[0] = (r02 - r20) / s; q[1] = (r01 + r10) / s; q[2] = w0; q[3] = (r12 + r21) / s; break;
+    default: q[0] = (r10 - r01) / s; q[1] = (r02 + r20) / s; q[2] = (r12 + r21) / s; q[3] = w0;
+  }
+  const double n = std::sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+  for (int j = 0; j < 4; ++j) q[j] = q[j] / n;
+  if (q[0] < 0) {
+    for (int j = 0; j < 4; ++j) q[j] = q[j] * -1.0;
+  }
+}
+
+using IdxVec = nb::ndarray<const std::int64_t, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+using BoolVec = nb::ndarray<const bool, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+using Out2 = nb::ndarray<nb::numpy, double, nb::ndim<2>>;
+
+// ReceiverModel.joints from its posture: (32, 3) positions and (32, 4) wxyz frames (world).
+// axes: (3, 3) rows forward, left, up (the receiver's frame); posture: (6, 3) rows feet base,
+// pelvis, trunk up, trunk forward, left hand, right hand; trunk/legs: joint index and
+// (height, left, forward) / H per row; arms: (2, 6) shoulder, elbow, wrist, hand, hand tip,
+// thumb per side (left first); chain: each joint with a child, its child, and whether the
+// frame's hint is forward (the pelvis) rather than up; lengths: H, upper arm, forearm, hand.
+nb::tuple receiver_joints(Mat3 axes, Mat3 posture, IdxVec trunk_idx, Mat3 trunk_coef,
+                          IdxVec leg_idx, Mat3 leg_coef, IdxVec arms, IdxVec chain_parents,
+                          IdxVec chain_children, BoolVec chain_from_pelvis, Vec lengths,
+                          bool palm_down) {
+  need(axes.shape(0) == 3 && axes.shape(1) == 3 && posture.shape(0) == 6 &&
+           posture.shape(1) == 3 && lengths.shape(0) == 4 && arms.shape(0) == 12,
+       "receiver_joints: axes (3, 3), posture (6, 3), lengths (4,), arms (12,)");
+  need(trunk_coef.shape(0) == trunk_idx.shape(0) && trunk_coef.shape(1) == 3 &&
+           leg_coef.shape(0) == leg_idx.shape(0) && leg_coef.shape(1) == 3 &&
+           chain_children.shape(0) == chain_parents.shape(0) &&
+           chain_from_pelvis.shape(0) == chain_parents.shape(0),
+       "receiver_joints: the joint tables differ in length");
+  auto joint = [](std::int64_t j) {
+    need(j >= 0 && static_cast<std::size_t>(j) < kJoints, "receiver_joints: joint out of range");
+    return static_cast<std::size_t>(j);
+  };
+  const double* f = axes.data();
+  const double* lft = axes.data() + 3;
+  const double* up = axes.data() + 6;
+  const double* ps = posture.data();
+  const double *base = ps, *pelvis = ps + 3, *up_t = ps + 6, *f_t = ps + 9;
+  const double* hands[2] = {ps + 12, ps + 15};
+  const double* L = lengths.data();
+  const double H = L[0], l_upper = L[1], l_fore = L[2], lh = L[3];
+
+  auto* P = new double[kJoints * 3]();
+  nb::capsule own_p(P, [](void* p) noexcept { delete[] static_cast<double*>(p); });
+  for (std::size_t r = 0; r < trunk_idx.shape(0); ++r) {
+    const double* c = trunk_coef.data() + 3 * r;
+    double* out = P + 3 * joint(trunk_idx.data()[r]);
+    const double a = (c[0] - 0.530) * H, b = c[1] * H, e = c[2] * H;
+    for (int j = 0; j < 3; ++j) out[j] = pelvis[j] + a * up_t[j] + b * lft[j] + e * f_t[j];
+  }
+  for (std::size_t r = 0; r < leg_idx.shape(0); ++r) {
+    const double* c = leg_coef.data() + 3 * r;
+    double* out = P + 3 * joint(leg_idx.data()[r]);
+    const double a = c[0] * H, b = c[1] * H, e = c[2] * H;
+    for (int j = 0; j < 3; ++j) out[j] = base[j] + a * up[j] + b * lft[j] + e * f[j];
+  }
+  for (int side = 0; side < 2; ++side) {
+    const std::int64_t* idx = arms.data() + 6 * side;
+    const double sign = side == 0 ? 1.0 : -1.0;
+    const double* hand = hands[side];
+    const double outward[3] = {lft[0] * sign, lft[1] * sign, lft[2] * sign};
+    double thumb_dir[3];
+    for (int j = 0; j < 3; ++j) thumb_dir[j] = palm_down ? -outward[j] : outward[j];
+    double wrist[3];
+    for (int j = 0; j < 3; ++j) wrist[j] = hand[j] - f[j] * (0.4 * lh);
+    double elbow[3];
+    two_link_elbow(P + 3 * joint(idx[0]), wrist, l_upper, l_fore, outward, elbow);
+    double* el = P + 3 * joint(idx[1]);
+    double* wr = P + 3 * joint(idx[2]);
+    double* ha = P + 3 * joint(idx[3]);
+    double* tip = P + 3 * joint(idx[4]);
+    double* th = P + 3 * joint(idx[5]);
+    for (int j = 0; j < 3; ++j) {
+      el[j] = elbow[j];
+      wr[j] = wrist[j];
+      ha[j] = hand[j];
+      tip[j] = wrist[j] + f[j] * lh;
+      th[j] = wrist[j] + f[j] * (0.35 * lh) + thumb_dir[j] * (0.45 * lh);
+    }
+  }
+  for (std::size_t i = 0; i < kJoints; ++i) P[3 * i + 2] = maxd(P[3 * i + 2], 0.0);
+
+  auto* Q = new double[kJoints * 4];
+  nb::capsule own_q(Q, [](void* p) noexcept { delete[] static_cast<double*>(p); });
+  for (std::size_t i = 0; i < kJoints; ++i) {
+    Q[4 * i] = 1.0;
+    Q[4 * i + 1] = Q[4 * i + 2] = Q[4 * i + 3] = 0.0;
+  }
+  const double y_axis[3] = {0.0, 1.0, 0.0};
+  for (std::size_t r = 0; r < chain_parents.shape(0); ++r) {
+    const std::size_t pa = joint(chain_parents.data()[r]);
+    const std::size_t ch = joint(chain_children.data()[r]);
+    double x[3] = {P[3 * ch] - P[3 * pa], P[3 * ch + 1] - P[3 * pa + 1], P[3 * ch + 2] - P[3 * pa + 2]};
+    const double nx = maxd(std::sqrt(dot3(x, x)), 1e-9);
+    for (double& v : x) v = v / nx;
+    const double* hint = chain_from_pelvis.data()[r] ? f : up;
+    double y[3];
+    cross3(hint, x, y);
+    double ny = std::sqrt(dot3(y, y));
+    if (ny < 1e-6) {
+      cross3(y_axis, x, y);
+      ny = std::sqrt(dot3(y, y));
+    }
+    for (double& v : y) v = v / ny;
+    double z[3];
+    cross3(x, y, z);
+    columns_to_wxyz(x, y, z, Q + 4 * pa);
+  }
+  return nb::make_tuple(Out2(P, {kJoints, 3}, own_p), Out2(Q, {kJoints, 4}, own_q));
+}
+
 }  // namespace
 
 NB_MODULE(_fastgeom, m) {
@@ -230,4 +403,9 @@ NB_MODULE(_fastgeom, m) {
   m.def("inside", &inside, nb::arg("points"), nb::arg("caps_a"), nb::arg("caps_b"),
         nb::arg("caps_r"), nb::arg("box_center"), nb::arg("box_rotation"), nb::arg("box_half"),
         "Which points lie inside any capsule or box.");
+  m.def("receiver_joints", &receiver_joints, nb::arg("axes"), nb::arg("posture"),
+        nb::arg("trunk_idx"), nb::arg("trunk_coef"), nb::arg("leg_idx"), nb::arg("leg_coef"),
+        nb::arg("arms"), nb::arg("chain_parents"), nb::arg("chain_children"),
+        nb::arg("chain_from_pelvis"), nb::arg("lengths"), nb::arg("palm_down"),
+        "The receiver's (32, 3) joint positions and (32, 4) wxyz frames from its posture.");
 }

@@ -24,3 +24,17 @@ def inside(
     box_rotation: NDArray[np.float64],
     box_half: NDArray[np.float64],
 ) -> NDArray[np.bool_]: ...
+def receiver_joints(
+    axes: NDArray[np.float64],
+    posture: NDArray[np.float64],
+    trunk_idx: NDArray[np.int64],
+    trunk_coef: NDArray[np.float64],
+    leg_idx: NDArray[np.int64],
+    leg_coef: NDArray[np.float64],
+    arms: NDArray[np.int64],
+    chain_parents: NDArray[np.int64],
+    chain_children: NDArray[np.int64],
+    chain_from_pelvis: NDArray[np.bool_],
+    lengths: NDArray[np.float64],
+    palm_down: bool,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]: ...

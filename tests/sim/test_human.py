@@ -1,4 +1,8 @@
-"""The simulated receiver: anthropometry, where the hands are, palms, the mid-way move."""
+"""The simulated receiver: anthropometry, where the hands are, palms, the mid-way move.
+
+Every test runs on both ways of assembling the joints (the ``joints_path`` fixture): numpy, the
+specification, and :mod:`handover._fastgeom`, which the simulation takes when it is built.
+"""
 
 from __future__ import annotations
 
@@ -11,11 +15,21 @@ from hypothesis import strategies as st
 
 from handover.k4abt import NUM_JOINTS, Joint
 from handover.perception.palm import compute_palm_normal
+from handover.sim import geometry
 from handover.sim.human import ReceiverDraw, ReceiverModel, draw_receiver, min_jerk
 from handover.sim.scenario import load_scenario
 
 SC = load_scenario("default")
 ZERO3 = ((0.0, 0.0, 0.0),) * 3
+
+
+@pytest.fixture(autouse=True, params=["numpy", "compiled"])
+def joints_path(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
+    if request.param == "numpy":
+        monkeypatch.setattr(geometry, "_compiled", None)
+    elif not geometry.compiled_geometry():
+        pytest.skip("handover._fastgeom is not built")
+    return str(request.param)
 
 
 def quiet(**kw) -> ReceiverDraw:
@@ -263,3 +277,29 @@ def test_draw_is_a_frozen_value() -> None:
     d = quiet()
     with pytest.raises(dataclasses.FrozenInstanceError):
         d.height_m = 2.0  # type: ignore[misc]
+
+
+# -- the compiled joints against numpy's --------------------------------------------------------
+
+
+@pytest.mark.parametrize("experiment", [1, 2, 3, 4])
+def test_compiled_joints_are_numpys_to_the_last_bit(joints_path: str, experiment: int) -> None:
+    """Positions and frames over whole handovers of drawn receivers (palms up and down, the
+    move, a trunk that leans, the bones along their frame's hint), and out of reach."""
+    if joints_path == "numpy":
+        pytest.skip("compares the compiled joints with numpy's")
+    models = [drawn(experiment, seed) for seed in range(6)]
+    models.append(model(quiet(hands_reach_m=1.2)))  # beyond the arms even leaning
+    for m in models:
+        m.start_handover(0.3)
+        for t in np.linspace(0.0, 9.0, 46):
+            P0, Q0 = m.joints(float(t), compiled=False)
+            P1, Q1 = m.joints(float(t), compiled=True)
+            assert np.array_equal(P0, P1) and np.array_equal(Q0, Q1)
+            assert P1.shape == (NUM_JOINTS, 3) and Q1.shape == (NUM_JOINTS, 4)
+
+
+def test_compiled_joints_say_when_they_are_not_built(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(geometry, "_compiled", None)
+    with pytest.raises(RuntimeError, match="_fastgeom is not built"):
+        model(quiet()).joints(1.0, compiled=True)

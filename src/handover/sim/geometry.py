@@ -27,6 +27,7 @@ __all__ = [
     "RayHits",
     "cast_rays",
     "compiled_geometry",
+    "compiled_module",
     "points_inside",
     "segment_box_hits",
     "segment_capsule_hits",
@@ -47,6 +48,12 @@ _compiled: ModuleType | None = _load_compiled()
 def compiled_geometry() -> bool:
     """Whether :func:`cast_rays` and :func:`points_inside` run compiled by default."""
     return _compiled is not None
+
+
+def compiled_module(compiled: bool | None) -> ModuleType | None:
+    """:mod:`handover._fastgeom` for ``compiled`` None (when built) or True (required: an
+    error when not built); None for False (numpy)."""
+    return _use(compiled)
 
 
 def _use(compiled: bool | None) -> ModuleType | None:

@@ -18,6 +18,7 @@ from typing import Literal
 import numpy as np
 
 from handover.k4abt import NUM_JOINTS, Joint
+from handover.sim import geometry
 from handover.sim.scenario import Range, Scenario
 from handover.spatial import FloatArray, matrices_to_wxyz
 
@@ -203,6 +204,7 @@ for _s in ("LEFT", "RIGHT"):
 _CHAIN_PARENTS = np.array([int(j) for j in _CHAIN])
 _CHAIN_CHILDREN = np.array([int(c) for c in _CHAIN.values()])
 _CHAIN_FROM_PELVIS = np.equal(_CHAIN_PARENTS, int(Joint.PELVIS))
+_ARMS = np.array(_ARM_L + _ARM_R, dtype=np.int64)
 
 
 class ReceiverModel:
@@ -242,6 +244,9 @@ class ReceiverModel:
             ]
         )
         self._shoulder_z = shoulder_z
+        # what the compiled joints take besides the posture (handover._fastgeom)
+        self._axes = np.ascontiguousarray(np.vstack([self.fwd, self.left, self.up]))
+        self._lengths = np.array([H, self.l_upper, self.l_fore, self.l_hand])
 
     # -- the hands' programme ---------------------------------------------------------------
     def start_handover(self, t_s: float) -> None:
@@ -340,8 +345,22 @@ class ReceiverModel:
         return out
 
     # -- the body -------------------------------------------------------------------------------
-    def joints(self, t_s: float) -> tuple[FloatArray, FloatArray]:
-        """(32, 3) positions and (32, 4) wxyz orientations in the world frame."""
+    def joints(self, t_s: float, *, compiled: bool | None = None) -> tuple[FloatArray, FloatArray]:
+        """(32, 3) positions and (32, 4) wxyz orientations in the world frame.
+
+        ``compiled``: None assembles them in :mod:`handover._fastgeom` when it is built (the
+        posture, with its trigonometry, stays here), True requires it, False runs the numpy
+        below (the reference; the compiled code does its arithmetic in its order)."""
+        fast = geometry.compiled_module(compiled)
+        if fast is not None:
+            P_fast: FloatArray
+            Q_fast: FloatArray
+            P_fast, Q_fast = fast.receiver_joints(
+                self._axes, np.vstack(self._posture(t_s)), _TRUNK_IDX, _TRUNK_COEF, _LEG_IDX,
+                _LEG_COEF, _ARMS, _CHAIN_PARENTS, _CHAIN_CHILDREN, _CHAIN_FROM_PELVIS,
+                self._lengths, self.d.palm == "down",
+            )  # fmt: skip
+            return P_fast, Q_fast
         H = self.H
         P = np.zeros((NUM_JOINTS, 3))
         f, lft, up = self.fwd, self.left, self.up
