@@ -163,3 +163,13 @@ def test_importing_the_pure_modules_loads_no_zenoh() -> None:
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True
     )
     assert out.stdout.strip() == "", f"zenoh loaded transitively: {out.stdout.strip()}"
+
+
+def test_starting_a_service_imports_no_scipy_stats() -> None:
+    """scipy.stats costs ~1 s of CPU to import; the services need only two χ² quantiles
+    (scipy.special, as scipy.stats computes them: tests/perception/test_drift.py)."""
+    code = "import sys, handover.services\nprint('scipy.stats' in sys.modules)\n"
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True
+    )
+    assert out.stdout.strip() == "False"

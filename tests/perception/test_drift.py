@@ -244,3 +244,12 @@ def test_params_name_the_valid_joints() -> None:
         DriftParams(joints=(0, 1, 40))
     with pytest.raises(ValueError, match="not among"):
         DriftMonitor(("a", "b"), "c", DriftParams())
+
+
+@pytest.mark.parametrize("p", [0.5, 0.1, 1e-3, 2.8e-5, 1e-6, 1e-9])
+def test_the_chi2_quantiles_are_scipy_stats_to_the_last_bit(p: float) -> None:
+    from handover.perception import drift, refine
+
+    assert drift._chi2_isf(p) == float(chi2.isf(p, 6))
+    assert drift._chi2_ppf(p) == float(chi2.ppf(p, 6))
+    assert refine._HALVES_THRESHOLD == float(chi2.isf(1e-3, 6))

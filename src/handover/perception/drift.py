@@ -47,7 +47,7 @@ from functools import cache
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
-from scipy.stats import chi2
+from scipy.special import gammainccinv, gammaincinv
 
 from handover.k4abt import NUM_JOINTS, RIGID_TORSO_JOINTS, Confidence, check_joint_indices
 from handover.msgs import CalibrationUncertainty, ResidualModel
@@ -132,16 +132,17 @@ class DriftParams(BaseModel):
         return _chi2_ppf(self.clear_quantile)
 
 
-# scipy's distributions validate and broadcast on every call (~0.2 ms); the test asks for the
-# same few quantiles at every frame
+# The χ² quantiles as scipy.stats.chi2 computes them (its _isf and _ppf), without importing
+# scipy.stats (~1 s at each service's start); cached: the test asks for the same few at every
+# frame.
 @cache
 def _chi2_isf(p: float) -> float:
-    return float(chi2.isf(p, _DOF))
+    return float(2.0 * gammainccinv(_DOF / 2.0, p))
 
 
 @cache
 def _chi2_ppf(p: float) -> float:
-    return float(chi2.ppf(p, _DOF))
+    return float(2.0 * gammaincinv(_DOF / 2.0, p))
 
 
 @dataclass(frozen=True, slots=True)

@@ -37,7 +37,7 @@ from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
-from scipy.stats import chi2
+from scipy.special import gammainccinv
 
 from handover.k4abt import NUM_JOINTS, Confidence, check_joint_indices
 from handover.perception.calibration import BodyTrack, build_joint_pairs, solve_sensor_to_sensor
@@ -56,7 +56,7 @@ __all__ = ["OnlineRefiner", "RefineParams", "Refinement", "RefinementMode"]
 RefinementMode = Literal["off", "propose", "apply"]
 
 # Halves of one refinement's frames disagree beyond this (χ²₆ at 1e-3): not one rigid motion.
-_HALVES_THRESHOLD = float(chi2.isf(1e-3, 6))
+_HALVES_THRESHOLD = float(2.0 * gammainccinv(3.0, 1e-3))  # χ²₆ isf(1e-3), as scipy.stats has it
 
 
 class RefineParams(BaseModel):
