@@ -252,4 +252,5 @@ def test_the_chi2_quantiles_are_scipy_stats_to_the_last_bit(p: float) -> None:
 
     assert drift._chi2_isf(p) == float(chi2.isf(p, 6))
     assert drift._chi2_ppf(p) == float(chi2.ppf(p, 6))
-    assert refine._HALVES_THRESHOLD == float(chi2.isf(1e-3, 6))
+    halves = refine._HALVES_THRESHOLD
+    assert halves == float(chi2.isf(1e-3, 6))
