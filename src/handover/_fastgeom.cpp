@@ -9,8 +9,11 @@
 // compute the same quantities with the same operations in the same order (-ffp-contract=off:
 // no fused multiply-adds). Only numpy's matrix products (the ray-capsule dot products go
 // through BLAS, which may fuse or reorder) can differ, in the last bits, so a ray that grazes
-// a capsule to within ~1e-16 m may be called the other way. tests/sim/test_geometry.py holds
-// the two to each other; tests/bench/test_lockstep_fast.py runs whole handovers both ways.
+// a capsule to within ~1e-16 m may be called the other way (and the joints' norms of single
+// vectors, which numpy takes through BLAS's dot, may differ in the last bit). Identical on the
+// machine this was written on: 600 Table I handovers, every figure to the last bit.
+// tests/sim/test_geometry.py and tests/sim/test_human.py hold the two to each other;
+// tests/bench/test_lockstep_fast.py runs whole handovers both ways.
 
 #include <cmath>
 #include <cstddef>

@@ -283,9 +283,11 @@ def test_draw_is_a_frozen_value() -> None:
 
 
 @pytest.mark.parametrize("experiment", [1, 2, 3, 4])
-def test_compiled_joints_are_numpys_to_the_last_bit(joints_path: str, experiment: int) -> None:
+def test_compiled_joints_are_numpys(joints_path: str, experiment: int) -> None:
     """Positions and frames over whole handovers of drawn receivers (palms up and down, the
-    move, a trunk that leans, the bones along their frame's hint), and out of reach."""
+    move, a trunk that leans, the bones along their frame's hint), and out of reach. Equal to
+    the last bit where it was written; the margin is for a BLAS whose dot products (numpy's
+    norms of single vectors) fuse or reorder."""
     if joints_path == "numpy":
         pytest.skip("compares the compiled joints with numpy's")
     models = [drawn(experiment, seed) for seed in range(6)]
@@ -295,7 +297,8 @@ def test_compiled_joints_are_numpys_to_the_last_bit(joints_path: str, experiment
         for t in np.linspace(0.0, 9.0, 46):
             P0, Q0 = m.joints(float(t), compiled=False)
             P1, Q1 = m.joints(float(t), compiled=True)
-            assert np.array_equal(P0, P1) and np.array_equal(Q0, Q1)
+            np.testing.assert_allclose(P1, P0, rtol=0, atol=1e-14)
+            np.testing.assert_allclose(Q1, Q0, rtol=0, atol=1e-14)
             assert P1.shape == (NUM_JOINTS, 3) and Q1.shape == (NUM_JOINTS, 4)
 
 
