@@ -86,6 +86,15 @@ def box_pose_from_grippers(
     The box frame's origin is the box's centre, its axes (the rotation's columns) are lateral
     (right gripper to left, horizontal), depth and up.
     """
+    centre, rotation = _box_frame_from_grippers(left_m, right_m, size_m)
+    return Pose.from_rotation(centre, rotation)
+
+
+def _box_frame_from_grippers(
+    left_m: FloatArray, right_m: FloatArray, size_m: tuple[float, float, float]
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`box_pose_from_grippers`' centre and rotation matrix, without building (and
+    validating) a Pose: the simulation needs them at every sensor frame."""
     lat = left_m - right_m
     lat[2] = 0.0
     n = float(np.linalg.norm(lat))
@@ -93,7 +102,7 @@ def box_pose_from_grippers(
     up = np.array([0.0, 0.0, 1.0])
     depth = np.cross(up, lat)  # right-handed: [lateral, depth, up]
     centre = 0.5 * (left_m + right_m) - up * (size_m[2] / 2.0)
-    return Pose.from_rotation(centre, np.column_stack([lat, depth, up]))
+    return centre, np.column_stack([lat, depth, up])
 
 
 class BaseMotion:
@@ -291,12 +300,12 @@ class World:
         """Arm link segments (K, 2, 3) and, while the box is held, the gripper points."""
         self.arm_segments_world = self.to_world(segments_in_robot.reshape(-1, 3)).reshape(-1, 2, 3)
         if self.box_held and grippers_in_robot is not None:
-            robot_T_box = box_pose_from_grippers(
+            centre, rotation = _box_frame_from_grippers(
                 grippers_in_robot[0], grippers_in_robot[1], self.sc.box.size_m
             )
             world_T_robot = self.robot_pose_in_world()
-            self.box_centre_world = world_T_robot.apply(robot_T_box.translation_m)
-            self.box_rot_world = world_T_robot.rotation @ robot_T_box.rotation
+            self.box_centre_world = world_T_robot.apply(centre)
+            self.box_rot_world = world_T_robot.rotation @ rotation
 
     def release_box(self) -> None:
         self.box_held = False
