@@ -36,8 +36,13 @@ using Mat3 = nb::ndarray<const double, nb::ndim<2>, nb::c_contig, nb::device::cp
 using Vec = nb::ndarray<const double, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
 using Rot = nb::ndarray<const double, nb::ndim<3>, nb::c_contig, nb::device::cpu>;
 using Mask = nb::ndarray<const bool, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
+using IdxVec = nb::ndarray<const std::int64_t, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+using BoolVec = nb::ndarray<const bool, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+using Out1 = nb::ndarray<nb::numpy, double, nb::ndim<1>>;
+using Out2 = nb::ndarray<nb::numpy, double, nb::ndim<2>>;
 
 constexpr double kInf = std::numeric_limits<double>::infinity();
+constexpr std::size_t kJoints = 32;  // K4ABT's joints (handover.k4abt.NUM_JOINTS)
 
 // np.clip(x, lo, hi): NaN stays NaN (both comparisons false).
 inline double clip(double x, double lo, double hi) { return x < lo ? lo : (x > hi ? hi : x); }
@@ -226,9 +231,170 @@ nb::ndarray<nb::numpy, bool, nb::ndim<1>> inside(Mat3 points, Mat3 caps_a, Mat3 
   return nb::ndarray<nb::numpy, bool, nb::ndim<1>>(out, {n}, owner);
 }
 
-// -- the receiver's body (handover.sim.human) -----------------------------------------------
+// -- what a simulated sensor sees (handover.sim.sensor_model.SensorModel.visibility) --------
 
-constexpr std::size_t kJoints = 32;
+// (p - t) @ R for one point: the point in the camera frame (R's columns are the camera axes).
+inline void to_camera(const double* p, const double* t, const double* R, double* out) {
+  const double d[3] = {p[0] - t[0], p[1] - t[1], p[2] - t[2]};
+  for (int j = 0; j < 3; ++j) out[j] = d[0] * R[j] + d[1] * R[3 + j] + d[2] * R[6 + j];
+}
+
+// in_view_of: inside the field of view and the depth range; the distance.
+inline bool in_view(const double* cam, double th, double tv, double lo, double hi, double* dist) {
+  const double z = cam[2];
+  const double d = std::sqrt(dot3(cam, cam));
+  *dist = d;
+  return z > 0 && std::fabs(cam[0]) <= th * z && std::fabs(cam[1]) <= tv * z && d >= lo &&
+         d <= hi;
+}
+
+// SensorModel.visibility: (visible fraction, distance, occluder gap) per joint, each (32,).
+// Targets: the traced joints, then (rim rows) points on each hand-like joint's silhouette disk.
+// The capsules are the arm links (occ_*: hide every target) and the body (body_*: not the
+// targets ignore_body marks, a joint's own limb); sample points inside the arm links or a box
+// do not count.
+nb::tuple sensor_visibility(Vec cam_t, Mat3 cam_R, Mat3 joints, IdxVec traced, IdxVec hand_like,
+                            Mat3 rim, double hand_radius, Vec view, Mat3 occ_a, Mat3 occ_b,
+                            Vec occ_r, Mat3 body_a, Mat3 body_b, Vec body_r, Mask ignore_body,
+                            Mat3 box_center, Rot box_rotation, Mat3 box_half, IdxVec owners,
+                            double end_margin_m) {
+  need(cam_t.shape(0) == 3 && cam_R.shape(0) == 3 && cam_R.shape(1) == 3,
+       "sensor_visibility: cam_t (3,), cam_R (3, 3)");
+  need(joints.shape(0) == kJoints && joints.shape(1) == 3, "sensor_visibility: joints (32, 3)");
+  need(rim.shape(1) == 2, "sensor_visibility: rim (n, 2)");
+  need(view.shape(0) == 4, "sensor_visibility: view (tan h, tan v, near, far)");
+  const Caps occ = check_caps(occ_a, occ_b, occ_r);
+  const Caps body = check_caps(body_a, body_b, body_r);
+  const Boxes boxes = check_boxes(box_center, box_rotation, box_half);
+  const std::size_t n_traced = traced.shape(0);
+  const std::size_t n_hand = hand_like.shape(0);
+  const std::size_t n_rim = rim.shape(0);
+  const std::size_t n = n_traced + n_hand * n_rim;
+  need(owners.shape(0) == n, "sensor_visibility: one owner per target");
+  need(ignore_body.shape(0) == n && ignore_body.shape(1) == body.n,
+       "sensor_visibility: ignore_body (targets, body capsules)");
+  auto joint = [](std::int64_t j) {
+    need(j >= 0 && static_cast<std::size_t>(j) < kJoints, "sensor_visibility: joint out of range");
+    return static_cast<std::size_t>(j);
+  };
+  const double* t = cam_t.data();
+  const double* R = cam_R.data();
+  const double* J = joints.data();
+  const double th = view.data()[0], tv = view.data()[1], lo = view.data()[2], hi = view.data()[3];
+
+  // _targets
+  std::vector<double> tg(3 * n);
+  for (std::size_t i = 0; i < n_traced; ++i) {
+    const double* p = J + 3 * joint(traced.data()[i]);
+    for (int j = 0; j < 3; ++j) tg[3 * i + j] = p[j];
+  }
+  const double* rm = rim.data();
+  for (std::size_t h = 0; h < n_hand; ++h) {
+    const double* c = J + 3 * joint(hand_like.data()[h]);
+    double u[3] = {c[0] - t[0], c[1] - t[1], c[2] - t[2]};
+    const double nu = maxd(std::sqrt(dot3(u, u)), 1e-9);
+    for (double& v : u) v = v / nu;
+    double e1[3] = {u[1], -u[0], 0.0};
+    const double n1 = std::sqrt(e1[0] * e1[0] + e1[1] * e1[1]);
+    if (n1 > 1e-6) {
+      const double den = maxd(n1, 1e-9);
+      for (double& v : e1) v = v / den;
+    } else {
+      e1[0] = 1.0;
+      e1[1] = 0.0;
+      e1[2] = 0.0;
+    }
+    const double e2[3] = {u[1] * e1[2] - u[2] * e1[1], u[2] * e1[0] - u[0] * e1[2],
+                          u[0] * e1[1] - u[1] * e1[0]};
+    for (std::size_t k = 0; k < n_rim; ++k) {
+      double* out = tg.data() + 3 * (n_traced + h * n_rim + k);
+      for (int j = 0; j < 3; ++j)
+        out[j] = c[j] + hand_radius * (rm[2 * k] * e1[j] + rm[2 * k + 1] * e2[j]);
+    }
+  }
+
+  auto* frac = new double[kJoints];
+  nb::capsule own_f(frac, [](void* p) noexcept { delete[] static_cast<double*>(p); });
+  auto* dist_all = new double[kJoints];
+  nb::capsule own_d(dist_all, [](void* p) noexcept { delete[] static_cast<double*>(p); });
+  auto* gap = new double[kJoints]();
+  nb::capsule own_g(gap, [](void* p) noexcept { delete[] static_cast<double*>(p); });
+  for (std::size_t i = 0; i < kJoints; ++i) {  // untraced joints: field of view and range only
+    double cam[3];
+    to_camera(J + 3 * i, t, R, cam);
+    frac[i] = in_view(cam, th, tv, lo, hi, dist_all + i) ? 1.0 : 0.0;
+  }
+
+  std::vector<double> seen_sum(kJoints, 0.0), count_sum(kJoints, 0.0);
+  const bool* ign = ignore_body.data();
+  for (std::size_t i = 0; i < n; ++i) {
+    const double* p = tg.data() + 3 * i;
+    double cam[3];
+    to_camera(p, t, R, cam);
+    double dist;
+    const bool visible = in_view(cam, th, tv, lo, hi, &dist);
+    // cast_rays against the arm links and the body (both in one capsule list there), and boxes
+    const double d[3] = {p[0] - t[0], p[1] - t[1], p[2] - t[2]};
+    const double L = std::sqrt(dot3(d, d));
+    const double scale = maxd(L - end_margin_m, 0.0) / maxd(L, 1e-12);
+    const double d1[3] = {d[0] * scale, d[1] * scale, d[2] * scale};
+    double first = kInf;
+    if (occ.n + body.n > 0) {
+      const double h_occ = capsule_depth(t, d1, occ, nullptr);
+      const double h_body = capsule_depth(t, d1, body, ign + i * body.n);
+      first = h_occ <= h_body ? h_occ : h_body;
+    }
+    if (boxes.n > 0) {
+      const double den = maxd(L, 1e-12);
+      const double u[3] = {d[0] / den, d[1] / den, d[2] / den};
+      const double hb = box_entry(t, u, maxd(L - end_margin_m, 0.0), boxes);
+      first = first <= hb ? first : hb;
+    }
+    const bool blocked = std::isfinite(first);
+    // a rim point inside an arm link or a box is no surface: it does not count
+    double counted = 1.0;
+    if (i >= n_traced) {
+      bool inside_occ = false;
+      for (std::size_t k = 0; k < boxes.n && !inside_occ; ++k) {
+        const double* BR = boxes.R + 9 * k;
+        const double* c = boxes.c + 3 * k;
+        const double* h = boxes.h + 3 * k;
+        const double rel[3] = {p[0] - c[0], p[1] - c[1], p[2] - c[2]};
+        bool all = true;
+        for (int j = 0; j < 3; ++j) {
+          const double l = BR[j] * rel[0] + BR[3 + j] * rel[1] + BR[6 + j] * rel[2];
+          if (!(std::fabs(l) <= h[j])) all = false;
+        }
+        inside_occ = all;
+      }
+      for (std::size_t k = 0; k < occ.n && !inside_occ; ++k) {
+        const double* a = occ.a + 3 * k;
+        const double* b = occ.b + 3 * k;
+        const double dd[3] = {b[0] - a[0], b[1] - a[1], b[2] - a[2]};
+        const double L2 = maxd(dot3(dd, dd), 1e-12);
+        const double rel[3] = {p[0] - a[0], p[1] - a[1], p[2] - a[2]};
+        const double s = clip(dot3(rel, dd) / L2, 0.0, 1.0);
+        const double q[3] = {p[0] - (a[0] + s * dd[0]), p[1] - (a[1] + s * dd[1]),
+                             p[2] - (a[2] + s * dd[2])};
+        inside_occ = dot3(q, q) < occ.r[k] * occ.r[k];
+      }
+      counted = inside_occ ? 0.0 : 1.0;
+    }
+    const std::size_t o = joint(owners.data()[i]);
+    count_sum[o] += counted;
+    seen_sum[o] += (visible && !blocked ? 1.0 : 0.0) * counted;
+    const double g = blocked ? maxd(dist - first, 0.0) : 0.0;
+    if (g > gap[o]) gap[o] = g;  // np.maximum.at from zeros
+  }
+  for (std::size_t i = 0; i < n_traced; ++i) {
+    const std::size_t j = joint(traced.data()[i]);
+    frac[j] = seen_sum[j] / maxd(count_sum[j], 1.0);
+  }
+  return nb::make_tuple(Out1(frac, {kJoints}, own_f), Out1(dist_all, {kJoints}, own_d),
+                        Out1(gap, {kJoints}, own_g));
+}
+
+// -- the receiver's body (handover.sim.human) -----------------------------------------------
 
 inline void cross3(const double* a, const double* b, double* out) {
   out[0] = a[1] * b[2] - a[2] * b[1];
@@ -291,9 +457,6 @@ void columns_to_wxyz(const double* x, const double* y, const double* z, double* 
   }
 }
 
-using IdxVec = nb::ndarray<const std::int64_t, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
-using BoolVec = nb::ndarray<const bool, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
-using Out2 = nb::ndarray<nb::numpy, double, nb::ndim<2>>;
 
 // ReceiverModel.joints from its posture: (32, 3) positions and (32, 4) wxyz frames (world).
 // axes: (3, 3) rows forward, left, up (the receiver's frame); posture: (6, 3) rows feet base,
@@ -406,6 +569,13 @@ NB_MODULE(_fastgeom, m) {
   m.def("inside", &inside, nb::arg("points"), nb::arg("caps_a"), nb::arg("caps_b"),
         nb::arg("caps_r"), nb::arg("box_center"), nb::arg("box_rotation"), nb::arg("box_half"),
         "Which points lie inside any capsule or box.");
+  m.def("sensor_visibility", &sensor_visibility, nb::arg("cam_t"), nb::arg("cam_R"),
+        nb::arg("joints"), nb::arg("traced"), nb::arg("hand_like"), nb::arg("rim"),
+        nb::arg("hand_radius"), nb::arg("view"), nb::arg("occ_a"), nb::arg("occ_b"),
+        nb::arg("occ_r"), nb::arg("body_a"), nb::arg("body_b"), nb::arg("body_r"),
+        nb::arg("ignore_body"), nb::arg("box_center"), nb::arg("box_rotation"),
+        nb::arg("box_half"), nb::arg("owners"), nb::arg("end_margin_m"),
+        "A simulated sensor's visible fraction, distance and occluder gap per joint.");
   m.def("receiver_joints", &receiver_joints, nb::arg("axes"), nb::arg("posture"),
         nb::arg("trunk_idx"), nb::arg("trunk_coef"), nb::arg("leg_idx"), nb::arg("leg_coef"),
         nb::arg("arms"), nb::arg("chain_parents"), nb::arg("chain_children"),

@@ -4,6 +4,10 @@ Most tests use a synthetic scene: the sensor at the world origin looking along +
 the 32 joints on a grid in the plane x = 2 m well inside the field of view, and limb capsules
 so thin that they never hide anything. The left HAND joint sits on the optical axis at
 (2, 0, 0), where a box at x = 1 m can hide it completely or in part.
+
+Every test runs on both implementations of what the sensor sees (the ``visibility_path``
+fixture): numpy, the specification, and :mod:`handover._fastgeom`, which the simulation takes
+when it is built.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from handover.perception.confidence import (
     HandConfidenceState,
     update_hand_confidence,
 )
+from handover.sim import geometry
 from handover.sim.geometry import Boxes, Capsules
 from handover.sim.scenario import SensorSpec, load_scenario
 from handover.sim.sensor_model import (
@@ -26,6 +31,16 @@ from handover.sim.sensor_model import (
     camera_rotation_in_base,
 )
 from handover.spatial import Pose
+
+
+@pytest.fixture(autouse=True, params=["numpy", "compiled"])
+def visibility_path(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
+    if request.param == "numpy":
+        monkeypatch.setattr(geometry, "_compiled", None)
+    elif not geometry.compiled_geometry():
+        pytest.skip("handover._fastgeom is not built")
+    return str(request.param)
+
 
 # The model's mechanisms, checked on the spec-sheet parameters (no spurious LOW marks, one noise
 # class for every joint); the fitted parameters' own checks are in test_sensor_fit.py.
@@ -445,3 +460,45 @@ def test_clock_drift_is_a_range_in_ppm() -> None:
     s = validated(clock_drift_ppm={"lo": -50.0, "hi": 50.0})
     assert (s.clock_drift_ppm.lo, s.clock_drift_ppm.hi) == (-50.0, 50.0)
     assert spec().clock_drift_ppm.hi == 0.0  # none unless asked for
+
+
+# -- the compiled visibility against numpy's ------------------------------------------------------
+
+
+@pytest.mark.parametrize(("method", "experiment"), [("weighted", 4), ("top", 2)])
+def test_compiled_visibility_is_numpys_on_whole_handovers(
+    visibility_path: str, method: str, experiment: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Every frame of a handover (the box coming in, arms, body, partial and full occlusion)
+    through both implementations: equal fractions, distances and gaps."""
+    if visibility_path == "numpy":
+        pytest.skip("compares the compiled visibility with numpy's")
+    from handover.bench.lockstep import SimSettings, run_handover
+    from handover.bench.runs import seed_for
+    from handover.perception.fusion import FusionParams
+
+    fast = geometry._compiled
+    seen: list[tuple[np.ndarray, np.ndarray]] = []
+    compiled_visibility = SensorModel.visibility
+
+    def both(self: SensorModel, *args: object) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        got = compiled_visibility(self, *args)  # type: ignore[arg-type]
+        geometry._compiled = None
+        try:
+            ref = compiled_visibility(self, *args)  # type: ignore[arg-type]
+        finally:
+            geometry._compiled = fast
+        for g, r in zip(got, ref, strict=True):
+            np.testing.assert_allclose(g, r, rtol=0, atol=1e-12)
+        seen.append((got[0], got[2]))
+        return got
+
+    monkeypatch.setattr(SensorModel, "visibility", both)
+    sc = load_scenario("default")
+    settings = SimSettings(fusion=FusionParams(method=method))
+    run_handover(sc, experiment, seed_for(0, experiment, 1), settings)
+    frac = np.array([f for f, _ in seen])
+    gap = np.array([g for _, g in seen])
+    assert len(seen) > 200
+    assert ((frac > 0) & (frac < 1)).any() and (frac == 0).any()  # partial and full occlusion
+    assert (gap > 0).any()  # occluders in front of joints

@@ -32,6 +32,7 @@ from scipy.spatial.transform import Rotation
 
 from handover.k4abt import NUM_JOINTS, Confidence, Joint
 from handover.msgs import Body, BodyFrame
+from handover.sim import geometry
 from handover.sim.geometry import Boxes, Capsules, cast_rays, points_inside
 from handover.sim.scenario import SensorSpec
 from handover.spatial import (
@@ -332,7 +333,27 @@ class SensorModel:
         occ_caps: Capsules,
         occ_boxes: Boxes,
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Visible fraction per joint, distance per joint, occluder gap per joint (m)."""
+        """Visible fraction per joint, distance per joint, occluder gap per joint (m).
+
+        In one call to :mod:`handover._fastgeom` when it is built (the same arithmetic in the
+        same order), else in numpy below (the specification)."""
+        fast = geometry.compiled_module(None)
+        if fast is not None:
+            th, tv = self._tan_fov
+            lo, hi = self.spec.range_m
+            frac_c: FloatArray
+            dist_c: FloatArray
+            gap_c: FloatArray
+            frac_c, dist_c, gap_c = fast.sensor_visibility(
+                _f64(pose.translation_m), _f64(pose.rotation), _f64(joints_world),
+                self._traced, self._hand_like, self._rim, float(self.hand_radius_m),
+                np.array([th, tv, lo, hi], dtype=np.float64),
+                _f64(occ_caps.a), _f64(occ_caps.b), _f64(occ_caps.r),
+                _f64(body.a), _f64(body.b), _f64(body.r), self._ignore_body,
+                _f64(occ_boxes.center), _f64(occ_boxes.rotation), _f64(occ_boxes.half_extent),
+                self._owners, 0.02,
+            )  # fmt: skip
+            return frac_c, dist_c, gap_c
         targets = self._targets(pose, joints_world)
         th, tv = self._tan_fov
         lo, hi = self.spec.range_m
@@ -351,7 +372,7 @@ class SensorModel:
 
         in_view_all, dist_all = in_view_of(pose.apply_inverse(joints_world))
         in_view, dist = in_view_of(pose.apply_inverse(targets))
-        margin = 0.02
+        margin = 0.02  # (the compiled path above passes the same)
         # one capsule pass for the arms and the body (a limb never hides its own joints)
         caps = Capsules(
             np.vstack([occ_caps.a, body.a]),
@@ -540,3 +561,7 @@ class SensorModel:
                 self._below_since = t_s
             if self.tracked and t_s - self._below_since >= tk.body_lost_after_s:
                 self.tracked = False
+
+
+def _f64(a: FloatArray) -> FloatArray:
+    return np.ascontiguousarray(a, dtype=np.float64)
