@@ -168,6 +168,11 @@ def _build_mounts(
     return out
 
 
+#: A ray stops this short of its target joint, so that what touches the joint (a hand resting
+#: on the box) does not hide it.
+_RAY_END_MARGIN_M = 0.02
+
+
 def body_capsules(joints_world: FloatArray, radii: dict[str, float]) -> Capsules:
     a = np.array([joints_world[x] for x, _, _ in BODY_CAPSULES])
     b = np.array([joints_world[y] for _, y, _ in BODY_CAPSULES])
@@ -351,7 +356,7 @@ class SensorModel:
                 _f64(occ_caps.a), _f64(occ_caps.b), _f64(occ_caps.r),
                 _f64(body.a), _f64(body.b), _f64(body.r), self._ignore_body,
                 _f64(occ_boxes.center), _f64(occ_boxes.rotation), _f64(occ_boxes.half_extent),
-                self._owners, 0.02,
+                self._owners, _RAY_END_MARGIN_M,
             )  # fmt: skip
             return frac_c, dist_c, gap_c
         targets = self._targets(pose, joints_world)
@@ -372,7 +377,6 @@ class SensorModel:
 
         in_view_all, dist_all = in_view_of(pose.apply_inverse(joints_world))
         in_view, dist = in_view_of(pose.apply_inverse(targets))
-        margin = 0.02  # (the compiled path above passes the same)
         # one capsule pass for the arms and the body (a limb never hides its own joints)
         caps = Capsules(
             np.vstack([occ_caps.a, body.a]),
@@ -390,7 +394,12 @@ class SensorModel:
             )
         ignore = self._ignore_all
         hits = cast_rays(
-            pose.translation_m, targets, caps, occ_boxes, ignore=ignore, end_margin_m=margin
+            pose.translation_m,
+            targets,
+            caps,
+            occ_boxes,
+            ignore=ignore,
+            end_margin_m=_RAY_END_MARGIN_M,
         )
         blocked = hits.blocked
         first = hits.first_hit_m
