@@ -104,6 +104,7 @@ def test_bench_table1_rejects_unknown_method(capsys) -> None:  # type: ignore[no
         (["bench", "controller", "--seconds", "5"], "bench controller takes no --seconds"),
         (["bench", "table1", "--rate", "30"], "bench table1 takes no --rate"),
         (["bench", "codec", "-n", "10"], "bench codec takes no -n"),
+        (["bench", "codec", "--zenoh-mode", "peer"], "bench codec takes no --zenoh-mode"),
         (["bench", "codec", "--seconds", "0"], "--seconds must be > 0"),
     ],
 )

@@ -104,6 +104,28 @@ def test_zenoh_precedence_file_env_cli() -> None:
         settings_from_args(ap.parse_args(["--cfg", "nocolon"]), base, {})
 
 
+@pytest.mark.parametrize(
+    "settings",
+    [
+        ZenohSettings(),
+        ZenohSettings(mode="peer", connect=("tcp/127.0.0.1:7447",), listen=("tcp/0.0.0.0:7450",)),
+        ZenohSettings(
+            connect=("tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"),
+            multicast_scouting=True,
+            extra={"transport/link/tx/lease": "3000"},
+        ),
+    ],
+)
+def test_zenoh_settings_given_as_flags_come_back_the_same(settings: ZenohSettings) -> None:
+    import argparse
+
+    from handover.transport.zenoh_config import add_zenoh_args
+
+    ap = argparse.ArgumentParser()
+    add_zenoh_args(ap)
+    assert settings_from_args(ap.parse_args(settings.to_args()), env={}) == settings
+
+
 def test_a_settings_file_must_say_which_deployment_it_is(tmp_path: Path) -> None:
     p = tmp_path / "f.toml"
     p.write_text('service = "fusion"\nname = "fusion"\n')

@@ -1,4 +1,5 @@
-"""Zenoh hop latency between two processes on loopback, through a router, at a fixed rate.
+"""Zenoh hop latency between two processes on loopback at a fixed rate: as clients through a
+router (the default deployment), or as peers linked directly (``zenoh_mode="peer"``).
 
 Both processes read CLOCK_MONOTONIC, which Linux shares across processes, so the one-way
 latency is the receive time minus the send time carried in the payload.
@@ -17,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from handover.bench.zenoh_modes import ZENOH_MODES, process_settings
 from handover.tools.procs import ManagedProcess, free_port, wait_for_port
 from handover.transport.bus import open_session
 from handover.transport.zenoh_config import ZenohSettings
@@ -26,13 +28,15 @@ __all__ = ["main", "run"]
 _KEY = "handover/bench/hop"
 
 
-def _child(endpoint: str, n: int, out: Path) -> None:
-    s = open_session(ZenohSettings(connect=(endpoint,)))
+def _child(settings_json: str, n: int, out: Path) -> None:
+    s = open_session(ZenohSettings.model_validate_json(settings_json))
     lat: list[int] = []
     done = threading.Event()
+    started = threading.Event()
 
     def on(sample: object) -> None:
         now = time.monotonic_ns()
+        started.set()
         (sent,) = struct.unpack_from("<q", sample.payload.to_bytes())  # type: ignore[attr-defined]
         if sent < 0:
             done.set()
@@ -40,14 +44,21 @@ def _child(endpoint: str, n: int, out: Path) -> None:
         lat.append(now - sent)
 
     sub = s.declare_subscriber(_KEY, on)
-    s.put(_KEY + "/ready", b"1")
+    # said until heard: the publisher may not have subscribed to it yet
+    deadline = time.monotonic() + 60
+    while not started.wait(0.05) and time.monotonic() < deadline:
+        s.put(_KEY + "/ready", b"1")
     done.wait(120)
     sub.undeclare()
     s.close()
     out.write_text(json.dumps(lat[:n]))
 
 
-def run(rate_hz: float = 30.0, n: int = 600, payload_bytes: int = 1100) -> dict[str, float]:
+def run(
+    rate_hz: float = 30.0, n: int = 600, payload_bytes: int = 1100, zenoh_mode: str = "client"
+) -> dict[str, float]:
+    if zenoh_mode not in ZENOH_MODES:
+        raise ValueError(f"zenoh mode must be one of {', '.join(ZENOH_MODES)}, got {zenoh_mode!r}")
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     with tempfile.TemporaryDirectory() as td:
@@ -56,15 +67,25 @@ def run(rate_hz: float = 30.0, n: int = 600, payload_bytes: int = 1100) -> dict[
             wait_for_port("127.0.0.1", port)
             with ManagedProcess(
                 "sub",
-                [sys.executable, "-m", "handover.bench.hop_bench", "child", ep, str(n), str(out)],
+                [
+                    sys.executable,
+                    "-m",
+                    "handover.bench.hop_bench",
+                    "child",
+                    process_settings(zenoh_mode, ep).model_dump_json(),
+                    str(n),
+                    str(out),
+                ],
             ) as child:
-                s = open_session(ZenohSettings(connect=(ep,)))
+                s = open_session(process_settings(zenoh_mode, ep))
                 ready = threading.Event()
                 s.declare_subscriber(_KEY + "/ready", lambda _s: ready.set())
                 if not ready.wait(20):
                     raise RuntimeError("benchmark subscriber did not start")
                 pub = s.declare_publisher(_KEY, express=True)
-                time.sleep(0.2)
+                # peers: the direct link forms once the router's gossip arrives; samples
+                # before it still go through the router
+                time.sleep(0.2 if zenoh_mode == "client" else 1.0)
                 pad = b"\0" * max(0, payload_bytes - 8)
                 period = 1.0 / rate_hz
                 t_next = time.monotonic()
@@ -88,10 +109,11 @@ def run(rate_hz: float = 30.0, n: int = 600, payload_bytes: int = 1100) -> dict[
     }
 
 
-def main(rate_hz: float = 30.0, n: int = 600) -> dict[str, float]:
-    r = run(rate_hz, n)
+def main(rate_hz: float = 30.0, n: int = 600, zenoh_mode: str = "client") -> dict[str, float]:
+    r = run(rate_hz, n, zenoh_mode=zenoh_mode)
+    path = "client → router → client" if zenoh_mode == "client" else "peer → peer, direct"
     print(
-        f"zenoh hop (client → router → client, separate processes, {r['rate_hz']:.0f} Hz, "
+        f"zenoh hop ({path}, separate processes, {r['rate_hz']:.0f} Hz, "
         f"{r['n']:.0f} samples of 1.1 kB): p50 {r['p50_ms']:.3f} ms  p99 {r['p99_ms']:.3f} ms  "
         f"max {r['max_ms']:.3f} ms  lost {r['lost']:.0f}"
     )
@@ -105,5 +127,6 @@ if __name__ == "__main__":
         ap = argparse.ArgumentParser(description=__doc__)
         ap.add_argument("--rate", type=float, default=30.0)
         ap.add_argument("-n", type=int, default=600)
+        ap.add_argument("--zenoh-mode", choices=ZENOH_MODES, default="client")
         a = ap.parse_args()
-        main(a.rate, a.n)
+        main(a.rate, a.n, a.zenoh_mode)

@@ -37,13 +37,13 @@ from typing import Any
 import numpy as np
 
 from handover import codec
+from handover.bench.zenoh_modes import ZENOH_MODES, process_settings
 from handover.keys import ARM_TARGET, FUSED_HANDS, SENSOR_BODY, key
 from handover.msgs import ArmTarget, BodyFrame, FusedHands
 from handover.sim.scenario import load_scenario
 from handover.sim.sessions import simulate_scripted_occlusion
 from handover.tools.procs import ManagedProcess, free_port, handover_cmd, wait_for_port
 from handover.transport.bus import open_session
-from handover.transport.zenoh_config import ZenohSettings
 
 __all__ = ["STAGES", "Case", "default_cases", "main", "run"]
 
@@ -52,7 +52,7 @@ _RELAY = """
 import sys, threading
 from handover.transport.bus import open_session
 from handover.transport.zenoh_config import ZenohSettings
-s = open_session(ZenohSettings(connect=(sys.argv[1],)))
+s = open_session(ZenohSettings.model_validate_json(sys.argv[1]))
 pub = s.declare_publisher(sys.argv[3], express=True)
 s.declare_subscriber(sys.argv[2], lambda smp: pub.put(smp.payload.to_bytes()))
 threading.Event().wait()
@@ -111,12 +111,17 @@ class _Seen:
     seen_sources: set[int]
 
 
-def _start_stage(name: str, ep: str, logs: Path, work_s: float) -> ManagedProcess:
-    argv = handover_cmd("run", name, "-e", ep, "--set", f"added_work_s={work_s!r}")
+def _start_stage(name: str, mode: str, ep: str, logs: Path, work_s: float) -> ManagedProcess:
+    z = process_settings(mode, ep)
+    argv = handover_cmd("run", name, *z.to_args(), "--set", f"added_work_s={work_s!r}")
     return ManagedProcess(name, argv, log_path=logs / f"{name}.log")
 
 
-def run(seconds: float = 10.0, cases: list[Case] | None = None) -> dict[str, Any]:
+def run(
+    seconds: float = 10.0, cases: list[Case] | None = None, zenoh_mode: str = "client"
+) -> dict[str, Any]:
+    if zenoh_mode not in ZENOH_MODES:
+        raise ValueError(f"zenoh mode must be one of {', '.join(ZENOH_MODES)}, got {zenoh_mode!r}")
     sc = load_scenario("default")
     cases = cases or default_cases(30.0, len(sc.sensor_ids))
     top_rate = max(c.rate_hz for c in cases)
@@ -134,7 +139,9 @@ def run(seconds: float = 10.0, cases: list[Case] | None = None) -> dict[str, Any
             wait_for_port("127.0.0.1", port)
             procs.append(
                 ManagedProcess(
-                    "arm_ctrl", handover_cmd("run", "arm_ctrl", "-e", ep), log_path=logs / "arm.log"
+                    "arm_ctrl",
+                    handover_cmd("run", "arm_ctrl", *process_settings(zenoh_mode, ep).to_args()),
+                    log_path=logs / "arm.log",
                 )
             )
             # the bare transport of the same three hops, through two relay processes
@@ -142,11 +149,18 @@ def run(seconds: float = 10.0, cases: list[Case] | None = None) -> dict[str, Any
                 procs.append(
                     ManagedProcess(
                         "relay",
-                        [sys.executable, "-c", _RELAY, ep, a, b],
+                        [
+                            sys.executable,
+                            "-c",
+                            _RELAY,
+                            process_settings(zenoh_mode, ep).model_dump_json(),
+                            a,
+                            b,
+                        ],
                         log_path=logs / "relay.log",
                     )
                 )
-            s = open_session(ZenohSettings(connect=(ep,)))
+            s = open_session(process_settings(zenoh_mode, ep))
             lock = threading.Lock()
             seen = _Seen(set(), {}, {}, [], [], set())
             t_start = [0]
@@ -185,8 +199,8 @@ def run(seconds: float = 10.0, cases: list[Case] | None = None) -> dict[str, Any
             }
             for case in cases:
                 stages = [
-                    _start_stage("fusion", ep, logs, case.fusion_work_s),
-                    _start_stage("planner", ep, logs, case.planner_work_s),
+                    _start_stage("fusion", zenoh_mode, ep, logs, case.fusion_work_s),
+                    _start_stage("planner", zenoh_mode, ep, logs, case.planner_work_s),
                 ]
                 try:
                     _warm_up(s, pubs, by_sensor, stages + procs)
@@ -201,7 +215,7 @@ def run(seconds: float = 10.0, cases: list[Case] | None = None) -> dict[str, Any
         finally:
             for p in reversed(procs):
                 p.stop()
-    out["_meta"] = {"seconds": seconds, "top_rate_hz": top_rate}
+    out["_meta"] = {"seconds": seconds, "top_rate_hz": top_rate, "zenoh_mode": zenoh_mode}
     return out
 
 
@@ -312,11 +326,12 @@ def _run_case(
     }
 
 
-def main(seconds: float = 10.0) -> dict[str, Any]:
-    r = run(seconds)
+def main(seconds: float = 10.0, zenoh_mode: str = "client") -> dict[str, Any]:
+    r = run(seconds, zenoh_mode=zenoh_mode)
+    how = "zenoh clients of the router" if zenoh_mode == "client" else "zenoh peers linked directly"
     print(
         "pipeline latency per message (router, fusion, planner, arm_ctrl in their own processes "
-        f"on loopback; {seconds:g} s per case); ms"
+        f"on loopback, {how}; {seconds:g} s per case); ms"
     )
     head = f"  {'stage':22}" + "".join(f"{c:>9}" for c in ("p50", "p99", "max"))
     for name, v in r.items():

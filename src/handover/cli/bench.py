@@ -29,6 +29,7 @@ TAKES = {
     "--seconds": ("codec", "pipeline", "recorder", "loop-gaps"),
     "--rate": ("hop", "recorder", "loop-gaps"),
     "-n": ("hop",),
+    "--zenoh-mode": ("hop", "pipeline"),
 }
 
 
@@ -41,7 +42,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if name != "sweep" and args.file is not None:
         raise UsageError(f"bench {name} takes no file argument (got {args.file!r})")
     for flag, benches in TAKES.items():
-        if getattr(args, flag.lstrip("-")) is not None and name not in benches:
+        if getattr(args, flag.lstrip("-").replace("-", "_")) is not None and name not in benches:
             raise UsageError(f"bench {name} takes no {flag}; it is for: {', '.join(benches)}")
     if args.seconds is not None and not args.seconds > 0:
         raise UsageError(f"--seconds must be > 0 (got {args.seconds})")
@@ -53,7 +54,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     elif name == "hop":
         from handover.bench import hop_bench
 
-        r = hop_bench.main(args.rate or 30.0, args.n or 600)
+        r = hop_bench.main(args.rate or 30.0, args.n or 600, args.zenoh_mode or "client")
     elif name == "recorder":
         from handover.bench import recorder_bench
 
@@ -61,7 +62,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     elif name == "pipeline":
         from handover.bench import pipeline_bench
 
-        r = pipeline_bench.main(_seconds(args, 10.0))
+        r = pipeline_bench.main(_seconds(args, 10.0), args.zenoh_mode or "client")
     elif name == "fusion":
         from handover.bench import fusion_bench
 
@@ -205,6 +206,14 @@ def register(add: Add) -> None:
         "loop-gaps: loop Hz (1000)",
     )
     sp.add_argument("-n", type=int, default=None, help="samples (hop 600)")
+    sp.add_argument(
+        "--zenoh-mode",
+        choices=("client", "peer"),
+        default=None,
+        help="hop, pipeline: how the processes join zenoh: client (through the router, the "
+        "default deployment) or peer (each also listens on loopback and links to the others "
+        "directly: one transit a hop instead of two)",
+    )
     sp.add_argument(
         "--queue-mb",
         type=float,

@@ -75,6 +75,22 @@ class ZenohSettings(BaseModel):
         data.update({k: v for k, v in changes.items() if v is not None})
         return ZenohSettings.model_validate(data)
 
+    def to_args(self) -> list[str]:
+        """The command-line flags that give these settings to another process (the inverse
+        of :func:`settings_from_args`, with no environment variables set)."""
+        argv = ["-m", self.mode]
+        for ep in self.connect:
+            argv += ["-e", ep]
+        for ep in self.listen:
+            argv += ["-l", ep]
+        if self.config_file is not None:
+            argv += ["-c", str(self.config_file)]
+        if self.multicast_scouting:
+            argv.append("--multicast-scouting")
+        for k, v in self.extra.items():
+            argv += ["--cfg", f"{k}:{v}"]
+        return argv
+
     def to_json5_pairs(self) -> list[tuple[str, str]]:
         """``(path, json5 value)`` pairs for ``zenoh.Config.insert_json5``."""
         pairs: list[tuple[str, str]] = [
