@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from handover.bench.zenoh_modes import ZENOH_MODES, process_settings
+from handover.bench.zenoh_modes import ZENOH_MODES, process_settings, wait_for_peer_links
 from handover.tools.procs import ManagedProcess, free_port, wait_for_port
 from handover.transport.bus import open_session
 from handover.transport.zenoh_config import ZenohSettings
@@ -83,9 +83,9 @@ def run(
                 if not ready.wait(20):
                     raise RuntimeError("benchmark subscriber did not start")
                 pub = s.declare_publisher(_KEY, express=True)
-                # peers: the direct link forms once the router's gossip arrives; samples
-                # before it still go through the router
-                time.sleep(0.2 if zenoh_mode == "client" else 1.0)
+                if zenoh_mode == "peer":
+                    wait_for_peer_links(s, 1)
+                time.sleep(0.2)
                 pad = b"\0" * max(0, payload_bytes - 8)
                 period = 1.0 / rate_hz
                 t_next = time.monotonic()

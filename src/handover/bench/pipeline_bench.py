@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from handover import codec
-from handover.bench.zenoh_modes import ZENOH_MODES, process_settings
+from handover.bench.zenoh_modes import ZENOH_MODES, process_settings, wait_for_peer_links
 from handover.keys import ARM_TARGET, FUSED_HANDS, SENSOR_BODY, key
 from handover.msgs import ArmTarget, BodyFrame, FusedHands
 from handover.sim.scenario import load_scenario
@@ -204,6 +204,8 @@ def run(
                 ]
                 try:
                     _warm_up(s, pubs, by_sensor, stages + procs)
+                    if zenoh_mode == "peer":  # every other process but the router
+                        wait_for_peer_links(s, len(procs) - 1 + len(stages))
                     out[case.name] = _run_case(
                         case, seconds, by_sensor, pubs, relay_pub, seen, lock, t_start
                     )

@@ -3,10 +3,14 @@ peers that also link to each other directly."""
 
 from __future__ import annotations
 
+import threading
+import time
+from typing import Any
+
 from handover.tools.procs import free_port
 from handover.transport.zenoh_config import ZenohSettings
 
-__all__ = ["ZENOH_MODES", "process_settings"]
+__all__ = ["ZENOH_MODES", "process_settings", "wait_for_peer_links"]
 
 #: ``client``: every sample goes publisher → router → subscriber (two transits), the default
 #: deployment. ``peer``: each process also listens on its own loopback port, which the router's
@@ -23,3 +27,15 @@ def process_settings(mode: str, router_endpoint: str) -> ZenohSettings:
     return ZenohSettings(
         mode="peer", connect=(router_endpoint,), listen=(f"tcp/127.0.0.1:{free_port()}",)
     )
+
+
+def wait_for_peer_links(session: Any, n: int, timeout_s: float = 20.0) -> None:
+    """Until ``session`` (a peer) links directly to ``n`` other peers: the router's gossip
+    names them to each other a moment after they join, and samples sent before that go through
+    the router, which would be measured as peer hops."""
+    deadline = time.monotonic() + timeout_s
+    tick = threading.Event()
+    while (k := sum(1 for _ in session.info.peers_zid())) < n:
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"{k} of {n} direct peer links within {timeout_s:g} s")
+        tick.wait(0.02)
