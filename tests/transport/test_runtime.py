@@ -195,39 +195,3 @@ def test_periodic_on_a_slower_loop_is_due_every_step_and_never_bursts_after_a_st
     with pytest.raises(ValueError, match="period must be > 0"):
         Periodic(0.0)
 
-
-def test_a_service_runs_with_its_startup_heap_out_of_the_collectors_sight(bus_factory) -> None:  # type: ignore[no-untyped-def]
-    import gc
-
-    from handover.transport.runtime import run_service
-
-    class Probe:
-        name = "probe"
-        rate_hz = 200.0
-
-        def __init__(self) -> None:
-            self.frozen: list[int] = []
-            self.stop = threading.Event()
-            self.startup_state = [object() for _ in range(1000)]  # alive before the loop
-
-        def step(self, now_ns: int) -> None:
-            self.frozen.append(gc.get_freeze_count())
-            if len(self.frozen) >= 3:
-                self.stop.set()
-
-        def health(self) -> tuple[str, str, dict[str, float]]:
-            return "ok", "", {}
-
-        def close(self) -> None:
-            pass
-
-    gc.unfreeze()
-    assert gc.get_freeze_count() == 0
-    probe = Probe()
-    try:
-        run_service(probe, bus_factory("probe"), probe.stop)
-        # everything alive at the start (this test's objects among them) is frozen, and the
-        # steps ran with it so
-        assert len(probe.frozen) >= 3 and min(probe.frozen) >= len(probe.startup_state)
-    finally:
-        gc.unfreeze()  # give the rest of the test session its collector back

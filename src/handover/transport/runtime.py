@@ -8,7 +8,6 @@ SIGINT/SIGTERM stop the loop within one period (and in any case within a second)
 
 from __future__ import annotations
 
-import gc
 import logging
 import os
 import signal
@@ -34,7 +33,6 @@ __all__ = [
     "StopReport",
     "StopRequest",
     "SystemdNotifier",
-    "freeze_heap",
     "install_stop_signals",
     "run_service",
 ]
@@ -335,17 +333,6 @@ class StopReport:
         )
 
 
-def freeze_heap() -> None:
-    """Move everything alive now (modules, settings, models, the service) out of the garbage
-    collector's sight. A collection of the older generations walks every tracked object: in a
-    service that is the whole import graph, 2-3 ms for the middle generation and ~75 ms for the
-    oldest (measured in the fusion's process), paid inside whichever step it lands on, which
-    is a message's latency. Afterwards they walk only what the steps made since. Collected
-    first, so only live objects are kept."""
-    gc.collect()
-    gc.freeze()
-
-
 def run_service(
     service: Service,
     bus: Bus,
@@ -368,7 +355,6 @@ def run_service(
     if sim_parts:
         log.warning("%s: SIMULATED (%s)", service.name, ", ".join(sim_parts))
     loop = RateLoop(service.rate_hz, bus.wake)
-    freeze_heap()
     notifier.ready(f"{service.name} running at {service.rate_hz:g} Hz")
     log.info("%s: running at %g Hz", service.name, service.rate_hz)
     after_request = 0
