@@ -194,4 +194,3 @@ def test_periodic_on_a_slower_loop_is_due_every_step_and_never_bursts_after_a_st
     assert p.due(1.02) and not p.due(1.03) and p.due(1.04)
     with pytest.raises(ValueError, match="period must be > 0"):
         Periodic(0.0)
-
