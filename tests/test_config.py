@@ -116,7 +116,9 @@ def test_zenoh_precedence_file_env_cli() -> None:
         ),
     ],
 )
-def test_zenoh_settings_given_as_flags_come_back_the_same(settings: ZenohSettings) -> None:
+def test_zenoh_settings_given_as_flags_come_back_the_same(
+    settings: ZenohSettings, tmp_path: Path
+) -> None:
     import argparse
 
     from handover.transport.zenoh_config import add_zenoh_args
@@ -124,6 +126,17 @@ def test_zenoh_settings_given_as_flags_come_back_the_same(settings: ZenohSetting
     ap = argparse.ArgumentParser()
     add_zenoh_args(ap)
     assert settings_from_args(ap.parse_args(settings.to_args()), env={}) == settings
+    # over a base that says otherwise (a settings file's [zenoh] table), the flags still win
+    (tmp_path / "z.json5").write_text("{}")
+    base = ZenohSettings(multicast_scouting=True, connect=("tcp/10.9.9.9:7447",))
+    with_file = settings.merged(config_file=tmp_path / "z.json5")
+    back = settings_from_args(ap.parse_args(with_file.to_args()), base, env={})
+    assert back == with_file
+
+
+def test_zenoh_settings_with_no_connect_endpoint_cannot_be_flags() -> None:
+    with pytest.raises(ValueError, match="without -e a process connects to"):
+        ZenohSettings(mode="router", connect=(), listen=("tcp/0.0.0.0:7447",)).to_args()
 
 
 def test_a_settings_file_must_say_which_deployment_it_is(tmp_path: Path) -> None:

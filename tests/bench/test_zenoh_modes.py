@@ -8,7 +8,7 @@ from collections.abc import Callable
 
 import pytest
 
-from handover.bench.zenoh_modes import ZENOH_MODES, process_settings
+from handover.bench.zenoh_modes import ZENOH_MODES, process_settings, wait_for_peer_links
 from handover.tools.procs import ManagedProcess
 from handover.transport.bus import open_session
 from tests.helpers import wait_until
@@ -40,7 +40,7 @@ def _deliveries_after_the_router_stops(
         wait_until(lambda: (pub.put(b"before"), count() > 0)[1], 20, "a first delivery")
         # peers: the direct link exists once the router's gossip named each to the other
         if mode == "peer":
-            wait_until(lambda: any(True for _ in pub_s.info.peers_zid()), 20, "a direct peer link")
+            wait_for_peer_links(pub_s, 1)
         router.stop()
         before = count()
         for _ in range(20):
@@ -66,12 +66,48 @@ def test_clients_deliver_only_through_the_router(
     assert count() <= before + 2  # at most what was in flight when the router stopped
 
 
-def test_each_peer_listens_on_its_own_loopback_port_and_modes_are_checked() -> None:
-    a, b = (process_settings("peer", "tcp/127.0.0.1:7447") for _ in range(2))
+def test_a_peer_listens_on_a_loopback_port_of_its_own_and_modes_are_checked() -> None:
+    a = process_settings("peer", "tcp/127.0.0.1:7447")
+    # its own port, picked by the system when it binds
     assert a.mode == "peer" and a.connect == ("tcp/127.0.0.1:7447",)
-    assert a.listen != b.listen and all(ep.startswith("tcp/127.0.0.1:") for ep in a.listen)
+    assert a.listen == ("tcp/127.0.0.1:0",)
     c = process_settings("client", "tcp/127.0.0.1:7447")
     assert c.mode == "client" and c.listen == ()
     with pytest.raises(ValueError, match="one of client, peer"):
         process_settings("router", "tcp/127.0.0.1:7447")
     assert ZENOH_MODES == ("client", "peer")
+
+
+@pytest.mark.parametrize("mode", ZENOH_MODES)
+def test_the_hop_bench_measures_every_sample_in_either_mode(mode: str) -> None:
+    from handover.bench import hop_bench
+
+    r = hop_bench.run(rate_hz=100.0, n=60, zenoh_mode=mode)
+    assert r["n"] == 60 and r["lost"] == 0
+    assert 0.0 < r["p50_ms"] <= r["p99_ms"] <= r["max_ms"] < 1000.0
+
+
+def test_wait_for_peer_links_says_how_many_it_saw() -> None:
+    class Info:
+        def peers_zid(self) -> list[str]:
+            return ["one"]
+
+    class Session:
+        info = Info()
+
+    wait_for_peer_links(Session(), 1, timeout_s=1.0)
+    with pytest.raises(RuntimeError, match="1 of 2 direct peer links"):
+        wait_for_peer_links(Session(), 2, timeout_s=0.1)
+
+
+def test_bench_passes_the_zenoh_mode_on(monkeypatch: pytest.MonkeyPatch) -> None:
+    from handover.bench import hop_bench, pipeline_bench
+    from handover.cli import main
+
+    seen: list[tuple[str, str]] = []
+    monkeypatch.setattr(hop_bench, "main", lambda rate, n, mode: seen.append(("hop", mode)))
+    monkeypatch.setattr(pipeline_bench, "main", lambda s, mode: seen.append(("pipeline", mode)))
+    assert main(["bench", "hop", "--zenoh-mode", "peer"]) == 0
+    assert main(["bench", "pipeline", "--zenoh-mode", "peer", "--seconds", "1"]) == 0
+    assert main(["bench", "hop"]) == 0
+    assert seen == [("hop", "peer"), ("pipeline", "peer"), ("hop", "client")]

@@ -370,4 +370,10 @@ def main(seconds: float = 10.0, zenoh_mode: str = "client") -> dict[str, Any]:
 
 
 if __name__ == "__main__":
-    main(float(sys.argv[1]) if len(sys.argv) > 1 else 10.0)
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("seconds", nargs="?", type=float, default=10.0)
+    ap.add_argument("--zenoh-mode", choices=ZENOH_MODES, default="client")
+    a = ap.parse_args()
+    main(a.seconds, a.zenoh_mode)

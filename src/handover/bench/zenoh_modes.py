@@ -7,7 +7,6 @@ import threading
 import time
 from typing import Any
 
-from handover.tools.procs import free_port
 from handover.transport.zenoh_config import ZenohSettings
 
 __all__ = ["ZENOH_MODES", "process_settings", "wait_for_peer_links"]
@@ -19,20 +18,21 @@ ZENOH_MODES = ("client", "peer")
 
 
 def process_settings(mode: str, router_endpoint: str) -> ZenohSettings:
-    """The session of one benchmark process (each call gets its own listen port as a peer)."""
+    """The session of one benchmark process. A peer listens on a loopback port the system
+    picks when it binds (port 0: no race for a port chosen beforehand); gossip passes on the
+    port it got."""
     if mode not in ZENOH_MODES:
         raise ValueError(f"zenoh mode must be one of {', '.join(ZENOH_MODES)}, got {mode!r}")
     if mode == "client":
         return ZenohSettings(connect=(router_endpoint,))
-    return ZenohSettings(
-        mode="peer", connect=(router_endpoint,), listen=(f"tcp/127.0.0.1:{free_port()}",)
-    )
+    return ZenohSettings(mode="peer", connect=(router_endpoint,), listen=("tcp/127.0.0.1:0",))
 
 
 def wait_for_peer_links(session: Any, n: int, timeout_s: float = 20.0) -> None:
     """Until ``session`` (a peer) links directly to ``n`` other peers: the router's gossip
     names them to each other a moment after they join, and samples sent before that go through
-    the router, which would be measured as peer hops."""
+    the router, which would be measured as peer hops. Only this session's own links are seen
+    here; the other processes' links to each other form by the same gossip at the same time."""
     deadline = time.monotonic() + timeout_s
     tick = threading.Event()
     while (k := sum(1 for _ in session.info.peers_zid())) < n:

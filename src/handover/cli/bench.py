@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from handover.bench.zenoh_modes import ZENOH_MODES
 from handover.cli.common import Add, UsageError, csv_ints, csv_strs
 
 __all__ = ["register"]
@@ -208,7 +209,7 @@ def register(add: Add) -> None:
     sp.add_argument("-n", type=int, default=None, help="samples (hop 600)")
     sp.add_argument(
         "--zenoh-mode",
-        choices=("client", "peer"),
+        choices=ZENOH_MODES,
         default=None,
         help="hop, pipeline: how the processes join zenoh: client (through the router, the "
         "default deployment) or peer (each also listens on loopback and links to the others "

@@ -77,7 +77,14 @@ class ZenohSettings(BaseModel):
 
     def to_args(self) -> list[str]:
         """The command-line flags that give these settings to another process (the inverse
-        of :func:`settings_from_args`, with no environment variables set)."""
+        of :func:`settings_from_args`). Flags only add endpoints: an empty ``listen`` leaves
+        whatever the other process's settings file or ``HANDOVER_ZENOH_LISTEN`` says, and an
+        empty ``connect`` cannot be said at all (no ``-e`` means the default router)."""
+        if not self.connect:
+            raise ValueError(
+                "settings with no connect endpoint cannot be given as flags: without -e a "
+                f"process connects to {DEFAULT_ROUTER_ENDPOINT}"
+            )
         argv = ["-m", self.mode]
         for ep in self.connect:
             argv += ["-e", ep]
@@ -85,8 +92,9 @@ class ZenohSettings(BaseModel):
             argv += ["-l", ep]
         if self.config_file is not None:
             argv += ["-c", str(self.config_file)]
-        if self.multicast_scouting:
-            argv.append("--multicast-scouting")
+        argv.append(
+            "--multicast-scouting" if self.multicast_scouting else "--no-multicast-scouting"
+        )
         for k, v in self.extra.items():
             argv += ["--cfg", f"{k}:{v}"]
         return argv
