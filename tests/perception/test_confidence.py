@@ -274,3 +274,22 @@ def test_suggest_alpha_rejects_too_few_samples_and_bad_arguments() -> None:
     for q, th in ((1.0, 0.5), (0.0, 0.5), (0.99, 1.0), (0.99, -0.1)):
         with pytest.raises(ValueError, match="quantile"):
             suggest_alpha(np.ones(50), q, th)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_jerk_is_third_derivatives_norm_to_the_last_bit(seed: int) -> None:
+    # update_hand_confidence does the arithmetic in Python floats for speed: it must give
+    # exactly what the array formula gives, on uneven timestamps and noisy tracks
+    rng = np.random.default_rng(seed)
+    params = ConfidenceParams(alpha_m_s3=1e12)
+    state = HandConfidenceState()
+    t = 1e9 + np.cumsum(rng.uniform(0.02, 0.05, 200))  # large epoch times, as the fusion's
+    x = np.cumsum(rng.normal(0.0, 0.01, (200, 3)), axis=0) + rng.uniform(-2, 2, 3)
+    checked = 0
+    for k in range(200):
+        c = update_hand_confidence(state, float(t[k]), x[k], params)
+        if k >= 3:
+            ref = float(np.linalg.norm(third_derivative(t[k - 3 : k + 1], x[k - 3 : k + 1])))
+            assert c.jerk_m_s3 == ref
+            checked += 1
+    assert checked == 197

@@ -491,3 +491,32 @@ def test_engine_rejects_empty_and_duplicate_sensor_ids() -> None:
         FusionEngine((), calibration(("top",)), FusionParams())
     with pytest.raises(ValueError, match="duplicate"):
         FusionEngine(("top", "top"), calibration(("top",)), FusionParams())
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_the_calibration_covariance_is_the_array_formulas_to_the_last_bit(seed: int) -> None:
+    # computed entry by entry in Python floats for speed; it must equal the array formula
+    from handover.msgs import CalibrationUncertainty
+    from handover.perception.fusion import _calibration_cov_at
+
+    rng = np.random.default_rng(seed)
+    promises = tuple(
+        (
+            CalibrationUncertainty(
+                relative_to="reference" if k else "robot",
+                rotation_sigma_rad=float(rng.uniform(0.0, 0.05)),
+                translation_sigma_m=float(rng.uniform(0.0, 0.05)),
+            ),
+            rng.uniform(-3.0, 3.0, 3),
+        )
+        for k in range(1 + seed % 2)  # one promise, or a refined sensor's two
+    )
+    point = rng.uniform(-3.0, 3.0, 3)
+    ref = np.zeros((3, 3))
+    for u, origin in promises:
+        d = point - origin
+        ref += u.translation_sigma_m**2 * np.eye(3)
+        ref += u.rotation_sigma_rad**2 * (float(d @ d) * np.eye(3) - np.outer(d, d))
+    got = _calibration_cov_at(point, promises)
+    assert got is not None and got.shape == (3, 3) and np.array_equal(got, ref)
+    assert _calibration_cov_at(point, ()) is None

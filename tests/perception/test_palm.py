@@ -226,3 +226,57 @@ def test_two_hands_that_disagree_take_the_clearer_ones_mode() -> None:
     assert agree_palm_modes(left, right) == ("down", "down")
     assert agree_palm_modes(PalmState(mode="unknown"), right) == ("down", "down")
     assert agree_palm_modes(PalmState(), PalmState()) == ("unknown", "unknown")
+
+
+def _palm_mode_by_arrays(
+    state: PalmState, t_s: float, normals: list, weights: list[float], p: PalmParams
+) -> None:
+    """The vote's arithmetic on numpy arrays (what update_palm_mode computes in floats)."""
+    acc = np.zeros(3)
+    total = 0.0
+    for n, w in zip(normals, weights, strict=True):
+        if n is not None and w >= p.min_weight:
+            acc += w * n
+            total += w
+    if total <= 0.0 or not float(np.linalg.norm(acc)) > 1e-9:
+        return
+    n_now = acc / np.linalg.norm(acc)
+    if state.normal_avg is None or state.t_last_s is None or p.averaging_s <= 0.0:
+        state.normal_avg = n_now
+    else:
+        a = min(max(t_s - state.t_last_s, 0.0) / p.averaging_s, 1.0)
+        state.normal_avg = state.normal_avg + a * (n_now - state.normal_avg)
+    state.t_last_s = t_s
+    state.last_normal_z = float(state.normal_avg[2] / float(np.linalg.norm(state.normal_avg)))
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_palm_vote_is_the_array_arithmetic_to_the_last_bit(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    p = PalmParams()
+    fast, ref = PalmState(), PalmState()
+    for k in range(300):
+        t = 1e9 + k / 30.0
+        normals = [None if rng.random() < 0.2 else rng.normal(size=3) / 1.7 for _ in range(2)]
+        weights = [float(w) for w in rng.uniform(0.0, 1.0, 2)]
+        update_palm_mode(fast, t, normals, weights, p)
+        _palm_mode_by_arrays(ref, t, normals, weights, p)
+        if ref.normal_avg is None:
+            assert fast.normal_avg is None
+            continue
+        assert fast.normal_avg is not None and np.array_equal(fast.normal_avg, ref.normal_avg)
+        assert fast.last_normal_z == ref.last_normal_z and fast.t_last_s == ref.t_last_s
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_palm_normal_is_the_normalised_cross_product_to_the_last_bit(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    joints = rng.normal(size=(NUM_JOINTS, 3))
+    for side, (hand, wrist, thumb, tip) in (
+        ("left", (Joint.HAND_LEFT, Joint.WRIST_LEFT, Joint.THUMB_LEFT, Joint.HANDTIP_LEFT)),
+        ("right", (Joint.HAND_RIGHT, Joint.WRIST_RIGHT, Joint.THUMB_RIGHT, Joint.HANDTIP_RIGHT)),
+    ):
+        u, v = joints[tip] - joints[wrist], joints[thumb] - joints[hand]
+        n = np.cross(u, v) if side == "left" else np.cross(v, u)
+        got = compute_palm_normal(joints, side)  # type: ignore[arg-type]
+        assert got is not None and np.array_equal(got, n / float(np.linalg.norm(n)))

@@ -11,6 +11,7 @@ them, so a dropped frame does not masquerade as a jerk spike.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -109,8 +110,12 @@ def update_hand_confidence(
         state.reset()
         return HandConfidence(0.0, True, 0.0)
     p = np.asarray(position_m, dtype=np.float64)
-    repeated = state.last_raw is not None and bool(
-        np.max(np.abs(p - state.last_raw)) <= params.repeat_tolerance_m
+    # Python floats for the 3-vectors: the same IEEE operations in the same order as numpy's
+    # elementwise ones (so the same bits), without a numpy call's overhead for each
+    last = state.last_raw
+    tol = params.repeat_tolerance_m
+    repeated = last is not None and all(  # a NaN is no repeat, as numpy's max would say
+        abs(a - b) <= tol for a, b in zip(p.tolist(), last.tolist(), strict=True)
     )
     state.last_raw = p
     if repeated:
@@ -129,10 +134,26 @@ def update_hand_confidence(
         # Too little history to judge jerk (just (re)acquired, when trackers flicker most):
         # no confidence yet rather than blind trust. Costs three frames after a reset.
         return HandConfidence(0.0, False, 0.0)
-    times = np.array([s[0] for s in state.samples])
-    values = np.array([s[1] for s in state.samples])
-    jerk = float(np.linalg.norm(third_derivative(times, values)))
+    (t0, v0), (t1, v1), (t2, v2), (t3, v3) = state.samples
+    d3 = _third_difference_xyz(
+        (t0, t1, t2, t3), (v0.tolist(), v1.tolist(), v2.tolist(), v3.tolist())
+    )
+    # |d3| as np.linalg.norm computes it (sqrt of the dot product), to the same bits
+    jerk = math.sqrt(float(d3.dot(d3)))
     return HandConfidence(compute_weight(jerk, False, params.alpha_m_s3), False, jerk)
+
+
+def _third_difference_xyz(
+    t: tuple[float, float, float, float], v: tuple[list[float], ...]
+) -> FloatArray:
+    """:func:`third_derivative` of four 3-vectors, axis by axis in Python floats: each value
+    goes through the operations numpy's rows would, in the same order."""
+    out = []
+    for k in range(3):
+        d1 = [(v[i + 1][k] - v[i][k]) / (t[i + 1] - t[i]) for i in range(3)]
+        d2 = [(d1[i + 1] - d1[i]) / (t[i + 2] - t[i]) for i in range(2)]
+        out.append(6.0 * ((d2[1] - d2[0]) / (t[3] - t[0])))
+    return np.array(out)
 
 
 def collect_jerks(

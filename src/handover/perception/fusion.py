@@ -955,7 +955,7 @@ class FusionEngine:
         t_s = stamp_ns / 1e9
         newest = max(stamp_ns, self._newest_stamp_ns or stamp_ns)
         stale = [self._staleness(f, newest, recv_ns) for f in self._fronts]
-        hands = {}
+        fused: dict[Side, tuple[FloatArray, FloatArray | None, bool, list[SensorView]]] = {}
         for side in SIDES:
             views = []
             for f, st in zip(self._fronts, stale, strict=True):
@@ -977,18 +977,21 @@ class FusionEngine:
                 [v.weight for v in views],
                 self.params.palm,
             )
+            fused[side] = (pos, cov, valid, views)
+        # the two hands' modes agree before either estimate is built (no copy of each after)
+        modes = agree_palm_modes(self._palm["left"], self._palm["right"])
+        hands = {}
+        for side, mode in zip(SIDES, modes, strict=True):
+            pos, cov, valid, views = fused[side]
             hands[side] = HandEstimate.trusted(
                 position_in_robot_m=pos,
                 covariance_m2=cov,
                 weights=np.array([v.weight for v in views]),
                 occluded=np.array([v.occluded for v in views], dtype=bool),
                 stale=np.array([v.stale for v in views], dtype=bool),
-                palm_mode="unknown",
+                palm_mode=mode,
                 valid=bool(valid),
             )
-        modes = agree_palm_modes(self._palm["left"], self._palm["right"])
-        for side, mode in zip(SIDES, modes, strict=True):
-            hands[side] = hands[side].model_copy(update={"palm_mode": mode})
         self._seq += 1
         return FusedHands.trusted(
             seq=self._seq,
@@ -1024,12 +1027,22 @@ def _calibration_cov_at(
     promises the mapping composes."""
     if not promises:
         return None
-    cov = np.zeros((3, 3))
+    p = np.asarray(point_in_robot_m, dtype=np.float64)
+    # entry by entry in Python floats (called for every hand of every frame): the operations,
+    # and their order, of ``cov += σt² I; cov += σr² (|d|² I − d dᵀ)`` on arrays, so the
+    # same bits, without a dozen numpy calls
+    cov = [0.0] * 9
     for u, origin in promises:
-        d = np.asarray(point_in_robot_m, dtype=np.float64) - origin
-        cov += u.translation_sigma_m**2 * np.eye(3)
-        cov += u.rotation_sigma_rad**2 * (float(d @ d) * np.eye(3) - np.outer(d, d))
-    return cov
+        d = p - origin
+        dd = float(d @ d)
+        st2, sr2 = u.translation_sigma_m**2, u.rotation_sigma_rad**2
+        dl = d.tolist()
+        for i in range(3):
+            for j in range(3):
+                eye = 1.0 if i == j else 0.0
+                k = 3 * i + j
+                cov[k] = (cov[k] + st2 * eye) + sr2 * (dd * eye - dl[i] * dl[j])
+    return np.array(cov).reshape(3, 3)
 
 
 def _pose_of(c: SensorCalibration) -> Pose:

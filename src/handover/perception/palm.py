@@ -12,6 +12,7 @@ vertical. :func:`agree_palm_modes` settles two hands that disagree by the cleare
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -53,8 +54,10 @@ class PalmParams(BaseModel):
 def compute_palm_normal(joints_in_robot_m: FloatArray, side: Side) -> FloatArray | None:
     """Unit palm normal in the robot frame, or None when the hand is degenerate."""
     hand, wrist, thumb, tip = HAND_JOINTS[side]
-    u = joints_in_robot_m[tip] - joints_in_robot_m[wrist]
-    v = joints_in_robot_m[thumb] - joints_in_robot_m[hand]
+    # the cross product in Python floats: numpy's scalar arithmetic to the same bits, without
+    # its per-scalar overhead (this runs for each hand of every frame)
+    u = (joints_in_robot_m[tip] - joints_in_robot_m[wrist]).tolist()
+    v = (joints_in_robot_m[thumb] - joints_in_robot_m[hand]).tolist()
     a, b = (u, v) if side == "left" else (v, u)
     n = np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
     norm = float(np.linalg.norm(n))
@@ -83,22 +86,27 @@ def update_palm_mode(
     params: PalmParams,
 ) -> PalmMode:
     """Fuse per-sensor palm normals by weight, then apply the Schmitt trigger."""
-    acc = np.zeros(3)
+    # 3-vectors in Python floats (twice per frame): numpy's elementwise operations, in the
+    # same order, so the same bits; the norms as np.linalg.norm takes them (√ of the dot)
+    acc = [0.0, 0.0, 0.0]
     total = 0.0
     for n, w in zip(normals, weights, strict=True):
         if n is not None and w >= params.min_weight:
-            acc += w * n
+            acc = [a + w * b for a, b in zip(acc, n.tolist(), strict=True)]
             total += w
-    if total <= 0.0 or not float(np.linalg.norm(acc)) > 1e-9:
+    acc_v = np.array(acc)
+    acc_norm = math.sqrt(float(acc_v.dot(acc_v)))
+    if total <= 0.0 or not acc_norm > 1e-9:
         return state.mode  # no vote: keep what we had
-    n_now = acc / np.linalg.norm(acc)
+    n_now = [a / acc_norm for a in acc]
     if state.normal_avg is None or state.t_last_s is None or params.averaging_s <= 0.0:
-        state.normal_avg = n_now
+        avg = n_now
     else:
         a = min(max(t_s - state.t_last_s, 0.0) / params.averaging_s, 1.0)
-        state.normal_avg = state.normal_avg + a * (n_now - state.normal_avg)
+        avg = [m + a * (x - m) for m, x in zip(state.normal_avg.tolist(), n_now, strict=True)]
+    state.normal_avg = np.array(avg)
     state.t_last_s = t_s
-    norm = float(np.linalg.norm(state.normal_avg))
+    norm = math.sqrt(float(state.normal_avg.dot(state.normal_avg)))
     if not norm > 1e-9:
         return state.mode
     nz = float(state.normal_avg[2] / norm)
