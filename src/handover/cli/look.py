@@ -14,6 +14,7 @@ from handover.cli.common import (
     Add,
     UsageError,
     add_log_level,
+    csv_strs,
     open_tool_bus,
     positive_float,
     setup_logging,
@@ -26,6 +27,10 @@ if TYPE_CHECKING:
     from handover.viz.server import VizServer
 
 __all__ = ["register"]
+
+#: The cell's sensors (the fusion's default ``sensor_ids``): ``viz`` advertises their skeletons
+#: up front unless told others.
+CELL_SENSORS = ("top", "bottom")
 
 
 def cmd_monitor(args: argparse.Namespace) -> int:
@@ -182,9 +187,16 @@ def cmd_viz(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
     make_builder = make_scene_builder(settings, calibration)
+    skeletons = (
+        tuple(args.sensors)
+        if args.sensors
+        else tuple(s.sensor_id for s in calibration.sensors)
+        if calibration is not None
+        else CELL_SENSORS
+    )
     stop = stop_event()
     if log_path is not None:
-        with _start_viz_server(args) as server:
+        with _start_viz_server(args, skeletons) as server:
             if not args.no_wait:
                 print("handover viz: the log starts when a viewer subscribes", flush=True)
             timer = threading.Timer(args.duration, stop.set) if args.duration else None
@@ -209,18 +221,18 @@ def cmd_viz(args: argparse.Namespace) -> int:
         # The bus first: no router, one line and no server started for nothing.
         with (
             open_tool_bus(args, "viz", stop, wait_s=args.wait) as bus,
-            _start_viz_server(args) as server,
+            _start_viz_server(args, skeletons) as server,
         ):
             stats = serve_bus(bus, server, make_builder(), stop, duration_s=args.duration)
     print(json.dumps({"sent": stats.sent, "left_out": stats.left_out, "skipped": stats.skipped}))
     return 0
 
 
-def _start_viz_server(args: argparse.Namespace) -> VizServer:
+def _start_viz_server(args: argparse.Namespace, skeletons: tuple[str, ...]) -> VizServer:
     from handover.viz.server import VizServer
 
     try:
-        server = VizServer(args.ws_host, args.ws_port)
+        server = VizServer(args.ws_host, args.ws_port, skeleton_sensors=skeletons)
     except RuntimeError as exc:
         raise UsageError(
             f"cannot serve on {args.ws_host}:{args.ws_port} ({str(exc).splitlines()[0]}); "
@@ -284,6 +296,15 @@ def register(add: Add) -> None:
     add_view_args(sp)
     sp.add_argument(
         "--rate", type=positive_float, default=1.0, help="log: time scale (2 = twice as fast)"
+    )
+    sp.add_argument(
+        "--sensors",
+        type=csv_strs,
+        default=None,
+        metavar="ID,ID",
+        help="sensors whose skeleton channels are advertised before any viewer connects "
+        "(default: those of --calibration, else the cell's top,bottom); another sensor's "
+        "channel is made when its first frame comes",
     )
     sp.add_argument("--loop", action="store_true", help="log: start again at the end")
     sp.add_argument(

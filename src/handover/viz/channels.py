@@ -13,7 +13,7 @@ import foxglove
 from foxglove.channels import FrameTransformsChannel, SceneUpdateChannel
 from foxglove.messages import FrameTransforms, SceneUpdate
 
-from handover.viz.scene import JSON_SCHEMAS, SCENE_TOPICS, TOPIC_TF, Out
+from handover.viz.scene import JSON_SCHEMAS, SCENE_TOPICS, TOPIC_TF, Out, skeleton_topic
 
 __all__ = ["FoxgloveChannels"]
 
@@ -30,13 +30,26 @@ class FoxgloveChannels:
         self._json: dict[str, foxglove.Channel] = {}
         self.sent: Counter[str] = Counter()
 
-    def declare_fixed(self) -> None:
-        """Advertise ``/tf``, the scene topics and the JSON topics before anything is sent."""
+    def declare_fixed(self, skeleton_sensors: tuple[str, ...] = ()) -> None:
+        """Advertise ``/tf``, the scene topics, the JSON topics and the skeletons of
+        ``skeleton_sensors`` before anything is sent.
+
+        A channel made while a viewer is connected can lose that viewer: foxglove-sdk
+        advertised one and then answered the viewer's prompt subscribe with "unknown channel"
+        (seen once in CI, for ``/skeleton/top``: that viewer saw no top skeleton for the whole
+        run). Channels that exist before the viewer connects come in its first batch."""
         self._tf_channel(TOPIC_TF)
         for topic in SCENE_TOPICS:
             self._scene_channel(topic)
+        for sensor_id in skeleton_sensors:
+            self._scene_channel(skeleton_topic(sensor_id))
         for topic in JSON_SCHEMAS:
             self._json_channel(topic)
+
+    @property
+    def topics(self) -> tuple[str, ...]:
+        """Every topic that has a channel now."""
+        return (*self._tf, *self._scene, *self._json)
 
     def _scene_channel(self, topic: str) -> SceneUpdateChannel:
         ch = self._scene.get(topic)

@@ -85,7 +85,13 @@ class VizServer:
 
     ``RuntimeError`` from foxglove-sdk when the port cannot be bound."""
 
-    def __init__(self, host: str, port: int, name: str = "handover viz") -> None:
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        name: str = "handover viz",
+        skeleton_sensors: tuple[str, ...] = (),
+    ) -> None:
         self.context = foxglove.Context()
         self.listener = _Listener()
         self.server = foxglove.start_server(
@@ -98,7 +104,8 @@ class VizServer:
         )
         self.host = host
         self.channels = FoxgloveChannels(self.context)
-        self.channels.declare_fixed()
+        # the sensors' skeletons too: a channel made later can race a viewer's subscribe
+        self.channels.declare_fixed(skeleton_sensors)
 
     @property
     def url(self) -> str:
