@@ -18,7 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-from handover.bench.zenoh_modes import ZENOH_MODES, process_settings, wait_for_peer_links
+from handover.bench.zenoh_modes import (
+    ZENOH_MODES,
+    check_zenoh_mode,
+    process_settings,
+    wait_for_peer_links,
+)
 from handover.tools.procs import ManagedProcess, free_port, wait_for_port
 from handover.transport.bus import open_session
 from handover.transport.zenoh_config import ZenohSettings
@@ -57,8 +62,7 @@ def _child(settings_json: str, n: int, out: Path) -> None:
 def run(
     rate_hz: float = 30.0, n: int = 600, payload_bytes: int = 1100, zenoh_mode: str = "client"
 ) -> dict[str, float]:
-    if zenoh_mode not in ZENOH_MODES:
-        raise ValueError(f"zenoh mode must be one of {', '.join(ZENOH_MODES)}, got {zenoh_mode!r}")
+    check_zenoh_mode(zenoh_mode)  # before any process is started
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     with tempfile.TemporaryDirectory() as td:

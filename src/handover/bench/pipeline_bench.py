@@ -37,7 +37,12 @@ from typing import Any
 import numpy as np
 
 from handover import codec
-from handover.bench.zenoh_modes import ZENOH_MODES, process_settings, wait_for_peer_links
+from handover.bench.zenoh_modes import (
+    ZENOH_MODES,
+    check_zenoh_mode,
+    process_settings,
+    wait_for_peer_links,
+)
 from handover.keys import ARM_TARGET, FUSED_HANDS, SENSOR_BODY, key
 from handover.msgs import ArmTarget, BodyFrame, FusedHands
 from handover.sim.scenario import load_scenario
@@ -120,8 +125,7 @@ def _start_stage(name: str, mode: str, ep: str, logs: Path, work_s: float) -> Ma
 def run(
     seconds: float = 10.0, cases: list[Case] | None = None, zenoh_mode: str = "client"
 ) -> dict[str, Any]:
-    if zenoh_mode not in ZENOH_MODES:
-        raise ValueError(f"zenoh mode must be one of {', '.join(ZENOH_MODES)}, got {zenoh_mode!r}")
+    check_zenoh_mode(zenoh_mode)  # before any process is started
     sc = load_scenario("default")
     cases = cases or default_cases(30.0, len(sc.sensor_ids))
     top_rate = max(c.rate_hz for c in cases)

@@ -9,7 +9,7 @@ from typing import Any
 
 from handover.transport.zenoh_config import ZenohSettings
 
-__all__ = ["ZENOH_MODES", "process_settings", "wait_for_peer_links"]
+__all__ = ["ZENOH_MODES", "check_zenoh_mode", "process_settings", "wait_for_peer_links"]
 
 #: ``client``: every sample goes publisher → router → subscriber (two transits), the default
 #: deployment. ``peer``: each process also listens on its own loopback port, which the router's
@@ -17,13 +17,18 @@ __all__ = ["ZENOH_MODES", "process_settings", "wait_for_peer_links"]
 ZENOH_MODES = ("client", "peer")
 
 
+def check_zenoh_mode(mode: str) -> str:
+    """``mode`` if it is one of :data:`ZENOH_MODES`; ``ValueError`` naming them otherwise."""
+    if mode not in ZENOH_MODES:
+        raise ValueError(f"zenoh mode must be one of {', '.join(ZENOH_MODES)}, got {mode!r}")
+    return mode
+
+
 def process_settings(mode: str, router_endpoint: str) -> ZenohSettings:
     """The session of one benchmark process. A peer listens on a loopback port the system
     picks when it binds (port 0: no race for a port chosen beforehand); gossip passes on the
     port it got."""
-    if mode not in ZENOH_MODES:
-        raise ValueError(f"zenoh mode must be one of {', '.join(ZENOH_MODES)}, got {mode!r}")
-    if mode == "client":
+    if check_zenoh_mode(mode) == "client":
         return ZenohSettings(connect=(router_endpoint,))
     return ZenohSettings(mode="peer", connect=(router_endpoint,), listen=("tcp/127.0.0.1:0",))
 
