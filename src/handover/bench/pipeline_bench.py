@@ -49,6 +49,7 @@ from handover.sim.scenario import load_scenario
 from handover.sim.sessions import simulate_scripted_occlusion
 from handover.tools.procs import ManagedProcess, free_port, handover_cmd, wait_for_port
 from handover.transport.bus import open_session
+from handover.transport.zenoh_config import ZenohSettings
 
 __all__ = ["STAGES", "Case", "default_cases", "main", "run"]
 
@@ -116,8 +117,7 @@ class _Seen:
     seen_sources: set[int]
 
 
-def _start_stage(name: str, mode: str, ep: str, logs: Path, work_s: float) -> ManagedProcess:
-    z = process_settings(mode, ep)
+def _start_stage(name: str, z: ZenohSettings, logs: Path, work_s: float) -> ManagedProcess:
     argv = handover_cmd("run", name, *z.to_args(), "--set", f"added_work_s={work_s!r}")
     return ManagedProcess(name, argv, log_path=logs / f"{name}.log")
 
@@ -133,6 +133,8 @@ def run(
     by_sensor = {sid: [f for f in frames if f.sensor_id == sid] for sid in sc.sensor_ids}
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
+    # every process's session alike (a peer's listen port is the system's pick: port 0)
+    z = process_settings(zenoh_mode, ep)
     out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as td:
         logs = Path(td)
@@ -144,7 +146,7 @@ def run(
             procs.append(
                 ManagedProcess(
                     "arm_ctrl",
-                    handover_cmd("run", "arm_ctrl", *process_settings(zenoh_mode, ep).to_args()),
+                    handover_cmd("run", "arm_ctrl", *z.to_args()),
                     log_path=logs / "arm.log",
                 )
             )
@@ -157,14 +159,14 @@ def run(
                             sys.executable,
                             "-c",
                             _RELAY,
-                            process_settings(zenoh_mode, ep).model_dump_json(),
+                            z.model_dump_json(),
                             a,
                             b,
                         ],
                         log_path=logs / "relay.log",
                     )
                 )
-            s = open_session(process_settings(zenoh_mode, ep))
+            s = open_session(z)
             lock = threading.Lock()
             seen = _Seen(set(), {}, {}, [], [], set())
             t_start = [0]
@@ -203,8 +205,8 @@ def run(
             }
             for case in cases:
                 stages = [
-                    _start_stage("fusion", zenoh_mode, ep, logs, case.fusion_work_s),
-                    _start_stage("planner", zenoh_mode, ep, logs, case.planner_work_s),
+                    _start_stage("fusion", z, logs, case.fusion_work_s),
+                    _start_stage("planner", z, logs, case.planner_work_s),
                 ]
                 try:
                     _warm_up(s, pubs, by_sensor, stages + procs)
