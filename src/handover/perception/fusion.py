@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
+from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.spatial.transform import Rotation
 
@@ -353,6 +354,10 @@ class FusionEngine:
             and params.method not in self.sensor_ids
             else None
         )
+        #: The last fused frame's upkeep, until :meth:`finish_frame` does it.
+        self._pending: tuple[BodyFrame, int, FloatArray | None, NDArray[np.uint8] | None] | None = (
+            None
+        )
         self.installed = calibration
         self._index = {sid: i for i, sid in enumerate(self.sensor_ids)}
         self.set_calibration(calibration)
@@ -388,6 +393,7 @@ class FusionEngine:
     def set_calibration(self, calibration: Calibration) -> None:
         """Install a calibration (hot reload): the drift test and refinement start over;
         per-sensor tracking history is kept."""
+        self.finish_frame()  # a pending frame belongs to the calibration it was fused with
         self.installed = calibration
         self._blends.clear()
         self._episode_ns.clear()
@@ -875,6 +881,21 @@ class FusionEngine:
         return True
 
     def on_frame(self, frame: BodyFrame, recv_ns: int) -> FusedHands | None:
+        """Fuse one sensor frame, then do the calibration upkeep it feeds: the two halves
+        :meth:`fuse_frame` and :meth:`finish_frame` in one call (what the lockstep simulation
+        and the offline rerun do; the service publishes between them)."""
+        out = self.fuse_frame(frame, recv_ns)
+        self.finish_frame()
+        return out
+
+    def fuse_frame(self, frame: BodyFrame, recv_ns: int) -> FusedHands | None:
+        """The fused hands with this frame (None: the frame was refused), without the
+        calibration upkeep the frame feeds (drift test, refinement, tilt check), which only
+        acts on later frames: :meth:`finish_frame` does it, or the next call here does it
+        first, so none is ever lost. The upkeep is half of a frame's cost and nearly all of
+        its worst case (the drift test's window statistic at 10 Hz), so the service publishes
+        before it: a flag or a refinement it raises shows from the next frame on."""
+        self.finish_frame()
         i = self._index.get(frame.sensor_id)
         if i is None:
             self.counters["unknown_sensor"] += 1
@@ -889,18 +910,12 @@ class FusionEngine:
         t_s = stamp_ns / 1e9
         joints = None
         levels = None
+        cam = None
         if frame.body is not None:
             cam = frame.body.position_in_camera_m.astype(np.float64)
             joints = f.robot_T_camera.apply(cam)
             levels = frame.body.confidence
-            if self._drift is not None:
-                self._drift.add_frame(frame.sensor_id, stamp_ns, cam, levels)
-                if self._refiner is not None:
-                    self._refiner.add_frame(frame.sensor_id, frame.host_time_ns, cam, levels)
-        if self._tilt is not None:
-            self._tilt.add(frame.sensor_id, stamp_ns, frame.accel_in_camera_mps2)
-        if self._drift is not None:
-            self._upkeep(stamp_ns)
+        self._pending = (frame, stamp_ns, cam, levels)
         for side in SIDES:
             v = f.views[side]
             hand_j = HAND_JOINTS[side][0]
@@ -935,12 +950,28 @@ class FusionEngine:
             f.views[side].fresh = False
         return out
 
+    def finish_frame(self) -> None:
+        """The calibration upkeep of the last fused frame (nothing when it is done)."""
+        pending, self._pending = self._pending, None
+        if pending is None:
+            return
+        frame, stamp_ns, cam, levels = pending
+        if cam is not None and levels is not None and self._drift is not None:
+            self._drift.add_frame(frame.sensor_id, stamp_ns, cam, levels)
+            if self._refiner is not None:
+                self._refiner.add_frame(frame.sensor_id, frame.host_time_ns, cam, levels)
+        if self._tilt is not None:
+            self._tilt.add(frame.sensor_id, stamp_ns, frame.accel_in_camera_mps2)
+        if self._drift is not None:
+            self._upkeep(stamp_ns)
+
     def sensor_views(self, side: Side) -> dict[str, SensorView]:
         """What each sensor last said about ``side`` (for tracing and benchmarks)."""
         return {f.sensor_id: f.views[side] for f in self._fronts}
 
     def tick(self, recv_ns: int) -> FusedHands:
         """Output without a new frame (heartbeat while sensors are silent)."""
+        self.finish_frame()
         stamp = max(self._newest_stamp_ns or 0, 0)
         return self._fuse(stamp, recv_ns)
 

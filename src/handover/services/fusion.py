@@ -205,11 +205,13 @@ class FusionService:
             if newest[r.key] != i:
                 self.bus.counters["skipped_behind"] += 1
                 continue
-            out = self.engine.on_frame(r.msg, r.recv_ns)
+            out = self.engine.fuse_frame(r.msg, r.recv_ns)
             if self.settings.added_work_s:
                 time.sleep(self.settings.added_work_s)
             if out is not None:
                 self._publish(out)
+            # after the publish: the upkeep only acts on later frames (FusionEngine.fuse_frame)
+            self.engine.finish_frame()
         self._calibration_upkeep()
         now = time.time_ns()
         if now - self._last_out_ns > 1e9 / self.rate_hz:
