@@ -72,7 +72,12 @@ def test_the_residual_model_matches_what_calibration_measures_on_a_session(model
     measured = build_residual_model(ref, other, fit)
     derived = build_sim_residual_model(*(PRIOR if model == "prior" else FITTED).sensors)
     assert measured.sigma_m == pytest.approx(derived.sigma_m, rel=0.25), (measured, derived)
-    assert measured.joint_correlation < 0.2
+    # the wander's common part between joints (fitted: 0.54 of it, as the real pairs; the
+    # spec-sheet model has none)
+    assert measured.joint_correlation == pytest.approx(derived.joint_correlation, abs=0.15), (
+        measured.joint_correlation,
+        derived.joint_correlation,
+    )
     means_rms = float(np.sqrt(np.mean(np.square(measured.mean_in_reference_m))))
     assert means_rms < 1.3 * derived.bias_sigma_m, (means_rms, derived.bias_sigma_m)
 

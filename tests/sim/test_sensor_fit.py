@@ -89,6 +89,28 @@ def test_a_pair_splits_per_joint_bias_from_scatter() -> None:
     assert not math.isnan(p.correlation_time_s["hands"])  # white: one frame
 
 
+def test_a_pair_measures_the_scatter_correlated_between_joints() -> None:
+    """A common part of each frame's scatter (the body fit moving as a whole) is measured as
+    the share of its variance; independent joints measure none."""
+    rng = np.random.default_rng(5)
+    n, rho, sigma = 3000, 0.5, 0.005
+
+    def noise() -> np.ndarray:
+        own = rng.normal(0.0, 1.0, (n, NUM_JOINTS, 3))
+        common = rng.normal(0.0, 1.0, (n, 1, 3))
+        return sigma * (math.sqrt(1.0 - rho) * own + math.sqrt(rho) * common)
+
+    p = measure_pair("pair", _track(noise(), "a"), _track(noise(), "b"))
+    # the rigid fit takes a little of the common part out (six degrees of freedom per pair)
+    assert p.joint_correlation["torso"] == pytest.approx(rho, abs=0.12)
+    flat = measure_pair(
+        "independent",
+        _track(rng.normal(0.0, sigma, (n, NUM_JOINTS, 3)), "a"),
+        _track(rng.normal(0.0, sigma, (n, NUM_JOINTS, 3)), "b"),
+    )
+    assert abs(flat.joint_correlation["torso"]) < 0.05
+
+
 def test_ks_distance_on_samples_and_on_quantile_tables() -> None:
     rng = np.random.default_rng(5)
     x = rng.normal(size=5000)

@@ -26,6 +26,7 @@ from handover.sim import geometry
 from handover.sim.geometry import Boxes, Capsules
 from handover.sim.scenario import SensorSpec, load_scenario
 from handover.sim.sensor_model import (
+    HAND_LIKE,
     SensorModel,
     body_capsules,
     camera_rotation_in_base,
@@ -242,6 +243,37 @@ def test_random_error_statistics() -> None:
     a = np.exp(-1.0 / RATE / n.correlation_time_s)
     d_expected = np.sqrt(2 * n.white_sigma_m**2 + 2 * n.correlated_sigma_m**2 * (1 - a))
     assert np.sqrt(np.mean(np.diff(err, axis=0) ** 2)) == pytest.approx(d_expected, rel=0.1)
+
+
+@pytest.mark.parametrize("order", [1, 3])
+def test_the_wander_is_correlated_between_joints_as_the_class_says(order: int) -> None:
+    """The common part of the wander (real pairs: 0.31-0.80 of the torso's scatter between the
+    joints of a frame): ρ between two body joints, none between the body and a hand, and each
+    joint's own spread as without it."""
+    rho = 0.6
+    base = {"systematic_const_m": 0.0, "systematic_fraction": 0.0, "white_sigma_m": 0.0}
+    hands = TOP.noise.hands or TOP.noise
+    s = spec(
+        noise=base
+        | {
+            "correlation_order": order,
+            "joint_correlation": rho,
+            "hands": hands.model_copy(update={"white_sigma_m": 0.0, "joint_correlation": 0.0}),
+        }
+    )
+    err = _errors(s, 3000)  # 100 s: ~100 correlation times
+    body = [j for j in range(NUM_JOINTS) if j not in {int(h) for h in HAND_LIKE}]
+    e_body = err[:, body, :]
+    # pooled over joint pairs and axes: the mean over joints keeps ρ + (1 − ρ)/J of the variance
+    var_joint = float(np.mean(e_body**2))
+    var_mean = float(np.mean(np.mean(e_body, axis=1) ** 2))
+    j = len(body)
+    measured = (var_mean / var_joint - 1.0 / j) / (1.0 - 1.0 / j)
+    assert measured == pytest.approx(rho, abs=0.15)
+    assert np.sqrt(var_joint) == pytest.approx(s.noise.correlated_sigma_m, rel=0.2)
+    hand = int(Joint.HAND_LEFT)
+    c = np.corrcoef(err[:, hand, :].ravel(), err[:, body[0], :].ravel())[0, 1]
+    assert abs(c) < 0.2
 
 
 # -- occlusion ------------------------------------------------------------------------------------

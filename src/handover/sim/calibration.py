@@ -66,20 +66,24 @@ def build_sim_residual_model(reference: SensorSpec, other: SensorSpec) -> Residu
 
     * ``sigma_m``: the two sensors' scatter (wander and jitter), at least
       :data:`SCATTER_SIGMA_FLOOR_M`;
-    * ``joint_correlation`` 0: the simulated wander is drawn per joint (measured on a
-      simulated session: 0.00; real pairs 0.31-0.80, docs/drift.md);
+    * ``joint_correlation``: the share of the scatter's variance common to the joints of a
+      frame, the wander's common part (``noise.joint_correlation`` of its variance; the
+      jitter is per joint);
     * ``correlation_time_s``: the wander's;
     * ``mean_in_reference_m`` zero and ``bias_sigma_m`` the spread of the constant offsets
       (unmeasured, so not subtracted), at least :data:`BIAS_SIGMA_FLOOR_M`.
     """
     scatter = math.sqrt(_scatter_variance_m2(reference) + _scatter_variance_m2(other))
+    common = sum(
+        x.noise.joint_correlation * x.noise.correlated_sigma_m**2 for x in (reference, other)
+    )
     bias = math.sqrt(_offset_variance_m2(reference) + _offset_variance_m2(other))
     joints = RIGID_TORSO_JOINTS
     return ResidualModel(
         joints=joints,
         mean_in_reference_m=np.zeros((len(joints), 3)),
         sigma_m=max(scatter, SCATTER_SIGMA_FLOOR_M),
-        joint_correlation=0.0,
+        joint_correlation=common / scatter**2 if scatter > 0.0 else 0.0,
         correlation_time_s=0.5
         * (reference.noise.correlation_time_s + other.noise.correlation_time_s),
         bias_sigma_m=max(bias, BIAS_SIGMA_FLOOR_M),

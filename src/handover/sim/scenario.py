@@ -184,6 +184,10 @@ class JointNoiseSpec(_Spec):
     correlated_sigma_m: NonNeg
     correlation_time_s: Pos
     correlation_order: Literal[1, 3] = 1
+    #: Share of that wander's variance common to every joint of the class in a frame (the
+    #: body fit moves as a whole): 0 draws it per joint. The body's joints share one
+    #: component, each hand's joints another.
+    joint_correlation: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.0
     #: A constant offset per joint and axis, drawn per sensor and repetition (σ per axis):
     #: where this tracker puts this joint on this person.
     bias_sigma_m: NonNeg = 0.0

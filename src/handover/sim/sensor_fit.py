@@ -334,6 +334,9 @@ class PairStatistics:
     scatter_axis_m: dict[str, float]
     #: Per class: 1/e time of the scatter's autocorrelation (s); NaN without real time.
     correlation_time_s: dict[str, float]
+    #: Per class: the scatter's correlation between the joints of one frame (the share of its
+    #: variance the joints have in common; NaN with too few frames of two or more joints).
+    joint_correlation: dict[str, float]
     #: Hand joint-frames one sensor marks LOW while the other says MEDIUM (confidence known).
     low_disagreement_fraction: float
     rotation_deg: float
@@ -354,6 +357,27 @@ def _align_frames(a: RealTrack, b: RealTrack) -> tuple[NDArray[np.intp], NDArray
     tol = 0.5 * min(a.period_s, b.period_s) * 1e9
     ok = np.abs(tb[near] - ta) <= tol
     return np.flatnonzero(ok), near[ok]
+
+
+def _joint_correlation(centred: FloatArray) -> float:
+    """The share of the scatter's variance common to the joints of a frame: over frames with
+    two or more joints (rows of ``centred``, (frames, joints, 3), NaN where a joint is not
+    confident), the mean product of two different joints' residuals over the mean square of
+    one, per axis pooled. Residuals beyond 5 robust σ (a flipped joint) are left out."""
+    x = centred.copy()
+    scale = 1.482602218505602 * np.nanmedian(np.abs(x)) if np.isfinite(x).any() else math.nan
+    if not math.isfinite(scale) or scale <= 0.0:
+        return math.nan
+    x[np.abs(x) > 5.0 * scale] = np.nan
+    n = np.sum(np.isfinite(x), axis=1)  # (frames, 3): joints present
+    ok = n >= 2
+    if int(ok.sum()) < 10:
+        return math.nan
+    total = np.nansum(x, axis=1)
+    squares = np.nansum(x * x, axis=1)
+    cross = (total**2 - squares)[ok].sum()  # Σ over joint pairs j ≠ k of x_j x_k
+    pairs_weight = ((n - 1) * squares)[ok].sum()
+    return float(cross / pairs_weight) if pairs_weight > 0.0 else math.nan
 
 
 def measure_pair(name: str, a: RealTrack, b: RealTrack) -> PairStatistics:
@@ -389,12 +413,14 @@ def measure_pair(name: str, a: RealTrack, b: RealTrack) -> PairStatistics:
     bias: dict[str, float] = {}
     scatter: dict[str, float] = {}
     corr: dict[str, float] = {}
+    rho: dict[str, float] = {}
     ta = a.times_ns[ia].astype(np.float64) / 1e9
     for cname, joints in CLASSES.items():
         j = np.array(joints)
         m = both[:, j]
         distances[cname] = dist[:, j][m]
         offs, spread, taus = [], [], []
+        centred = np.full((ia.size, j.size, 3), np.nan)
         for k, jj in enumerate(j):
             sel = m[:, k]
             if sel.sum() < 5:
@@ -402,6 +428,7 @@ def measure_pair(name: str, a: RealTrack, b: RealTrack) -> PairStatistics:
             r = res[sel, jj, :]
             # robust: a few gross errors (a hand tip flipping) must not set the typical spread
             mean = np.median(r, axis=0)
+            centred[sel, k, :] = r - mean
             offs.append(float(np.linalg.norm(mean)))
             mad = 1.482602218505602 * np.median(np.abs(r - mean), axis=0)
             spread.append(float(np.mean(np.square(mad))))
@@ -411,6 +438,7 @@ def measure_pair(name: str, a: RealTrack, b: RealTrack) -> PairStatistics:
         scatter[cname] = float(np.sqrt(np.mean(spread))) if spread else math.nan
         finite = [x for x in taus if math.isfinite(x)]
         corr[cname] = float(np.median(finite)) if finite else math.nan
+        rho[cname] = _joint_correlation(centred)
     h = np.array(HAND_JOINTS_ALL)
     one_low = (ca[:, h] ^ cb[:, h]) if known else np.zeros((ia.size, h.size), bool)
     low_dis = float(np.mean(one_low)) if known else math.nan
@@ -422,6 +450,7 @@ def measure_pair(name: str, a: RealTrack, b: RealTrack) -> PairStatistics:
         bias,
         scatter,
         corr,
+        rho,
         low_dis,
         math.degrees(tr.rotation_angle_rad),
         a.time_known and b.time_known,
@@ -475,6 +504,9 @@ class ClassNoiseFit:
     white_dof: float
     correlated_sigma_m: float | None
     correlation_time_s: float | None
+    #: The wander's share common to the joints of a frame (the pairs' scatter correlation,
+    #: with the per-joint jitter's part taken out).
+    joint_correlation: float | None
     bias_sigma_m: float | None
     low_fraction: float | None
     low_run_mean_frames: float | None
@@ -532,13 +564,24 @@ def fit_tracker_noise(
             )
         else:
             missing.append("LOW rate (no recording carries the SDK's confidence)")
-        corr = tau = bias = None
+        corr = tau = bias = rho = None
         pair_stats = [
             p for p in pairs if cname in p.scatter_axis_m and math.isfinite(p.scatter_axis_m[cname])
         ]
         if pair_stats:
             scat2 = float(np.mean([p.scatter_axis_m[cname] ** 2 for p in pair_stats]))
             corr = math.sqrt(max(scat2 / 2.0 - sigma * sigma, 0.0))
+            rhos = [
+                p.joint_correlation[cname]
+                for p in pair_stats
+                if math.isfinite(p.joint_correlation.get(cname, math.nan))
+            ]
+            if rhos and corr > 0.0:
+                # the pair's scatter per axis: 2(σ_c² + σ_w²), of which 2ρσ_c² is common
+                share = (corr * corr + sigma * sigma) / (corr * corr)
+                rho = min(max(float(np.median(rhos)) * share, 0.0), 0.95)
+            else:
+                missing.append("joint correlation (no pair frame with two confident joints)")
             b = float(np.median([p.bias_m[cname] for p in pair_stats]))
             # |mean offset| of the difference of two sensors' biases: 3-D, σ√2 per axis
             bias = b / (math.sqrt(2.0) * 1.5382)
@@ -558,6 +601,7 @@ def fit_tracker_noise(
             white_dof=dof,
             correlated_sigma_m=corr,
             correlation_time_s=tau,
+            joint_correlation=rho,
             bias_sigma_m=bias,
             low_fraction=low,
             low_run_mean_frames=run,

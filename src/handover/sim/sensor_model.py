@@ -216,6 +216,15 @@ class SensorModel:
         self._white_sigma = per_joint("white_sigma_m")
         self._corr_sigma = per_joint("correlated_sigma_m")
         self._corr_tau = per_joint("correlation_time_s")
+        # The wander's common part: one component per group (the body; each hand), mixed in
+        # with weight √ρ; with ρ = 0 nothing extra is drawn (the same stream as before).
+        rho = per_joint("joint_correlation")
+        self._common: tuple[NDArray[np.intp], FloatArray, FloatArray] | None = None
+        if rho.any():
+            group = np.zeros(NUM_JOINTS, dtype=np.intp)
+            for hj in HAND_LIKE:
+                group[int(hj)] = 1 if hj.name.endswith("_LEFT") else 2
+            self._common = (group, np.sqrt(1.0 - rho)[:, None], np.sqrt(rho)[:, None])
         self._view_bias = per_joint("view_bias_m")
         # Student-t jitter per class with finite degrees of freedom: (dof, joint rows)
         self._t_groups = [
@@ -226,7 +235,7 @@ class SensorModel:
         dirs = rng.normal(size=(NUM_JOINTS, 3))
         dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
         self.bias_const = dirs * rng.uniform(0.0, n.systematic_const_m, (NUM_JOINTS, 1))
-        self.corr = rng.normal(0.0, self._corr_sigma[:, None], (NUM_JOINTS, 3))
+        self.corr = self._unit_draws(rng) * self._corr_sigma[:, None]
         # Smooth (third-order) wander per class: lag states (3, 32, 3) and the input gain
         # that gives the stationary variance σ² at the nominal frame period.
         self._smooth = np.where(is_hand, hands.correlation_order == 3, n.correlation_order == 3)
@@ -447,8 +456,8 @@ class SensorModel:
             accel_in_camera_mps2=self._accelerometer(t_s, dt, pose),
         )
         a = np.exp(-dt / self._corr_tau)[:, None]
-        self.corr = a * self.corr + self.rng.normal(
-            0.0, self._corr_sigma[:, None] * np.sqrt(1 - a * a), (NUM_JOINTS, 3)
+        self.corr = a * self.corr + self._unit_draws(self.rng) * (
+            self._corr_sigma[:, None] * np.sqrt(1 - a * a)
         )
         if self._smooth.any():
             self._advance_smooth(dt)
@@ -532,9 +541,19 @@ class SensorModel:
         full_scale = imu.full_scale_g * STANDARD_GRAVITY_MPS2  # a knock's jolt saturates it
         return np.asarray(np.clip(reading, -full_scale, full_scale), dtype=np.float64)
 
+    def _unit_draws(self, rng: np.random.Generator) -> FloatArray:
+        """Standard normal draws (32, 3) for the wander, each joint's correlated with its
+        group's by the class's ``joint_correlation``."""
+        e = rng.normal(0.0, 1.0, (NUM_JOINTS, 3))
+        if self._common is None:
+            return e
+        group, own, shared = self._common
+        c = rng.normal(0.0, 1.0, (3, 3))  # (group, axis)
+        return own * e + shared * c[group]
+
     def _advance_smooth(self, dt: float) -> None:
         a = np.exp(-dt / (self._corr_tau / 3.0))[:, None]
-        w = self.rng.normal(0.0, 1.0, (NUM_JOINTS, 3)) * self._lag_gain[:, None]
+        w = self._unit_draws(self.rng) * self._lag_gain[:, None]
         lags = self._lags
         lags[0] = a * lags[0] + (1.0 - a) * w
         lags[1] = a * lags[1] + (1.0 - a) * lags[0]

@@ -161,6 +161,16 @@ def write_sensor_model(
                 float(prior_noise["correlation_time_s"]),
                 "prior: no pair with real timestamps",
             )
+        if f.joint_correlation is not None:
+            out["joint_correlation"] = (
+                f.joint_correlation,
+                "fitted: pair scatter correlated between the joints of a frame, jitter removed",
+            )
+        else:
+            out["joint_correlation"] = (
+                float(prior_noise.get("joint_correlation", 0.0)),
+                "prior: not identified",
+            )
         if f.bias_sigma_m is not None:
             out["bias_sigma_m"] = (f.bias_sigma_m, "fitted: per-joint mean offset of pairs")
         return out
@@ -363,6 +373,11 @@ def fit_sensor_command(
                 f"{f.correlated_sigma_m * 1000:.1f} mm"
                 if f.correlated_sigma_m is not None
                 else "prior"
+            )
+            + (
+                f" (joint correlation {f.joint_correlation:.2f})"
+                if f.joint_correlation is not None
+                else ""
             )
             + ", bias σ "
             + (f"{f.bias_sigma_m * 1000:.1f} mm" if f.bias_sigma_m is not None else "prior")
