@@ -360,24 +360,22 @@ def _align_frames(a: RealTrack, b: RealTrack) -> tuple[NDArray[np.intp], NDArray
 
 
 def _joint_correlation(centred: FloatArray) -> float:
-    """The share of the scatter's variance common to the joints of a frame: over frames with
-    two or more joints (rows of ``centred``, (frames, joints, 3), NaN where a joint is not
-    confident), the mean product of two different joints' residuals over the mean square of
-    one, per axis pooled. Residuals beyond 5 robust σ (a flipped joint) are left out."""
+    """The share of the scatter's variance common to the joints of a frame, by the estimator
+    ``handover calibrate sensors`` uses (``centred``: (frames, joints, 3), NaN where a joint is
+    not confident), after leaving out residuals beyond 5 robust σ (a flipped joint); NaN
+    without ten frames of two or more joints."""
+    from handover.perception.calibration.residual import estimate_joint_correlation
+
     x = centred.copy()
-    scale = 1.482602218505602 * np.nanmedian(np.abs(x)) if np.isfinite(x).any() else math.nan
-    if not math.isfinite(scale) or scale <= 0.0:
+    if not np.isfinite(x).any():
+        return math.nan
+    scale = 1.482602218505602 * float(np.nanmedian(np.abs(x)))
+    if not scale > 0.0:
         return math.nan
     x[np.abs(x) > 5.0 * scale] = np.nan
-    n = np.sum(np.isfinite(x), axis=1)  # (frames, 3): joints present
-    ok = n >= 2
-    if int(ok.sum()) < 10:
+    if int((np.isfinite(x[..., 0]).sum(axis=1) >= 2).sum()) < 10:
         return math.nan
-    total = np.nansum(x, axis=1)
-    squares = np.nansum(x * x, axis=1)
-    cross = (total**2 - squares)[ok].sum()  # Σ over joint pairs j ≠ k of x_j x_k
-    pairs_weight = ((n - 1) * squares)[ok].sum()
-    return float(cross / pairs_weight) if pairs_weight > 0.0 else math.nan
+    return estimate_joint_correlation(x, math.sqrt(float(np.nanmean(x * x))))
 
 
 def measure_pair(name: str, a: RealTrack, b: RealTrack) -> PairStatistics:

@@ -30,7 +30,7 @@ from handover.perception.drift import (
     pooled_estimate,
 )
 
-__all__ = ["build_residual_model", "build_sensor_fit_uncertainty"]
+__all__ = ["build_residual_model", "build_sensor_fit_uncertainty", "estimate_joint_correlation"]
 
 #: A joint enters the model with at least this many pairs (its mean is then known to
 #: σ/√(n/κ) ≈ a fraction of σ even with strongly correlated frames).
@@ -94,7 +94,7 @@ def build_residual_model(
     row = {int(f): k for k, f in enumerate(frames)}
     grid = np.full((len(frames), len(modelled), 3), np.nan)
     grid[[row[int(f)] for f in fr], [col[int(j)] for j in jr]] = e
-    rho = _joint_correlation(grid, sigma)
+    rho = estimate_joint_correlation(grid, sigma)
     tau = _correlation_time_s(grid, reference.times_ns[frames])
     bias = _bias_sigma_m(grid, sigma, tau, reference.times_ns[frames])
     return ResidualModel(
@@ -140,8 +140,10 @@ def build_sensor_fit_uncertainty(
     return build_calibration_uncertainty(fit.transform, cov)
 
 
-def _joint_correlation(grid: np.ndarray, sigma: float) -> float:
-    """ρ from the frame means: ``E|ē_f|²/3 = σ²(ρ + (1 − ρ) E[1/J_f])``."""
+def estimate_joint_correlation(grid: np.ndarray, sigma: float) -> float:
+    """ρ of a scatter ``grid`` (frames, joints, 3; NaN where a joint is missing) of per-axis
+    RMS ``sigma``, from the frame means: ``E|ē_f|²/3 = σ²(ρ + (1 − ρ) E[1/J_f])``; 0 without a
+    frame of two joints."""
     n_j = np.isfinite(grid[..., 0]).sum(axis=1)
     ok = n_j >= 2
     if not ok.any() or sigma <= 0.0:
