@@ -10,7 +10,16 @@ from pathlib import Path
 import pytest
 
 import handover
-from handover.bench.table1 import PAPER_TABLE1, format_table1, run_table1, seed_for
+from handover.bench.lockstep import HandoverResult
+from handover.bench.table1 import (
+    PAPER_TABLE1,
+    Cell,
+    Table1,
+    format_table1,
+    paired_outcomes,
+    run_table1,
+    seed_for,
+)
 from handover.cli import main
 from handover.sim.scenario import load_scenario
 
@@ -71,6 +80,48 @@ def test_the_same_seeds_give_the_same_table() -> None:
     assert paper_duration is not None
     assert f"[{paper_rate:5.1f}]" in text
     assert f"[{paper_duration[0]:.2f}±{paper_duration[1]:.2f}]" in text
+
+
+def _cell(method: str, outcomes: dict[int, bool]) -> Cell:
+    res = [
+        HandoverResult(2, seed, ok, "delivered" if ok else "wrong_location", 3.0 if ok else None, 9)
+        for seed, ok in outcomes.items()
+    ]
+    return Cell(method, 2, res)
+
+
+def test_paired_outcomes_pair_runs_by_seed_and_test_the_discordant_ones() -> None:
+    # seeds listed in different orders: pairing is by seed, not by position
+    k = _cell("kalman", {1: True, 2: True, 3: False, 4: True, 5: False, 6: True})
+    w = _cell("weighted", {6: True, 5: False, 4: False, 3: True, 2: True, 1: True})
+    cells = {("kalman", 2): k, ("weighted", 2): w}
+    t = Table1(load_scenario("default"), 6, 0, cells, 1.0, 1.0, 1)
+    po = paired_outcomes(t, "kalman", "weighted", 2)
+    assert (po.both, po.only_a, po.only_b, po.neither) == (3, 1, 1, 1)
+    assert po.p_value == 1.0
+    lopsided = _cell("weighted", {s: False for s in range(1, 7)})
+    t2 = Table1(
+        load_scenario("default"), 6, 0, {("kalman", 2): k, ("weighted", 2): lopsided}, 1, 1, 1
+    )
+    po2 = paired_outcomes(t2, "kalman", "weighted", 2)
+    assert (po2.only_a, po2.only_b) == (4, 0)
+    assert po2.p_value == pytest.approx(2 * 0.5**4)  # exact two-sided binomial
+    text = format_table1(t2)
+    assert "kalman vs weighted: Exp-2 0/4/0/2 p=0.12" in text
+    pairs = t2.as_json()["paired"]
+    assert pairs == [
+        {
+            "methods": ["kalman", "weighted"],
+            "experiment": 2,
+            "both": 0,
+            "only_first": 4,
+            "only_second": 0,
+            "neither": 2,
+            "p_value": 0.125,
+        }
+    ]
+    with pytest.raises(KeyError, match="the table has"):
+        paired_outcomes(t, "average", "weighted", 2)
 
 
 def test_a_custom_scenario_file_with_three_sensors(tmp_path: Path) -> None:

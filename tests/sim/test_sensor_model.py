@@ -432,6 +432,34 @@ def test_same_seed_same_frames_other_seed_other_frames() -> None:
     assert a[15:] != c[15:] and all(x != y for x, y in zip(a[15:], c[15:], strict=True))
 
 
+def test_every_frame_takes_the_same_draws_whatever_it_sees() -> None:
+    """Common random numbers: a sensor whose hand is partly seen (drift and flicker draws), or
+    whose body is lost, takes what an unobstructed one takes, so once both see the same again
+    their frames are the same to the bit (two fusion methods moving the arms differently
+    share their noise)."""
+    blind = Boxes(np.array([[0.7, 0.0, 0.0]]), np.eye(3)[None], np.array([[0.05, 3.0, 3.0]]))
+    # with flicker certain and slow spurious LOW spells, every kind of draw is exercised
+    s = spec(tracker={"flicker_probability": 1.0, "spurious_low_fraction": 0.3})
+    a, b = model(s, seed=4), model(s, seed=4)
+    P = joints()
+    out_a, out_b = [], []
+    flickered = lost = False
+    for k in range(150):
+        obstruct = PART if 20 <= k < 40 else blind if 60 <= k < 90 else NO_BOXES
+        fa, fb = capture(a, k, P, obstruct), capture(b, k, P)
+        assert a.rng.bit_generator.state == b.rng.bit_generator.state, k
+        if 20 <= k < 40 and fa.body is not None and fb.body is not None:
+            step = fa.body.position_in_camera_m[HAND] - fb.body.position_in_camera_m[HAND]
+            flickered |= bool(np.linalg.norm(step) > 0.01)
+        lost |= fa.body is None and k >= 60
+        out_a.append(fa.body.position_in_camera_m.tobytes() if fa.body else b"")
+        out_b.append(fb.body.position_in_camera_m.tobytes() if fb.body else b"")
+    assert flickered and lost  # both branches were taken
+    # the body is found again 0.3 s after the blind goes (frame 90 + 9); from then on, the same
+    assert out_a[100:] == out_b[100:]
+    assert out_a[45:60] == out_b[45:60]  # and between the two, once the hand is seen again
+
+
 # -- knocks on the mount (issue 14) ----------------------------------------------------------------
 
 

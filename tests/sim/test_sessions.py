@@ -6,9 +6,11 @@
 time (``stamp_ns``); the first second (the hands rise during 0.5 s and eq. 3 needs four frames)
 is left out of the error statistics, as in ``handover.bench.fusion_bench``.
 
-Seed 0 is the canonical seed. On other seeds the early warning is not always there: over seeds
-0-11 the bottom weight dips under 0.5 in its LOW frames before the repeats start for 9 of 12
-(not for 1, 4 and 9); see the test report.
+Seed 0 is the canonical seed. The early warning is not always there: over seeds 0-95 the bottom
+weight dips under 0.5 in its LOW frames before the repeats start in 55 of 96 sessions (7 of
+seeds 0-11, not seed 0 itself), so the test holds the share over seeds 0-11, not one seed. (With
+the sensor model's draws before stop 27, when a frame took as many draws as it had partly seen
+joints, the same count was 61 of 96 and seed 0 dipped: the same model, another sample.)
 """
 
 from __future__ import annotations
@@ -147,17 +149,21 @@ def test_tracking_session_sees_the_receiver_with_both_sensors() -> None:
 
 
 def test_bottom_weight_drops_below_half_before_its_hand_is_repeated() -> None:
-    r = fused("weighted")
-    t0, _ = scripted(SEED).occluded_interval_s
-    b = bottom_rows(r)
-    first_repeat = float(r.t[b & r.after(3.0) & r.occluded[:, 1]].min())
-    assert first_repeat >= t0 - 1e-9
-    before = b & (r.t > t0 - 0.5) & (r.t < first_repeat)
-    assert before.any()
-    assert r.weights[before, 1].min() < 0.5
-    # ...while it was confidently tracked a second earlier
-    calm = b & (r.t > t0 - 1.5) & (r.t < t0 - 0.5)
-    assert np.median(r.weights[calm, 1]) > 0.6
+    dipped = []
+    for seed in range(12):
+        r = fused("weighted", seed)
+        t0, _ = scripted(seed).occluded_interval_s
+        b = bottom_rows(r)
+        first_repeat = float(r.t[b & r.after(3.0) & r.occluded[:, 1]].min())
+        assert first_repeat >= t0 - 1e-9
+        before = b & (r.t > t0 - 0.5) & (r.t < first_repeat)
+        assert before.any()
+        dipped.append(bool(r.weights[before, 1].min() < 0.5))
+        # ...while it was confidently tracked a second earlier, in every session
+        calm = b & (r.t > t0 - 1.5) & (r.t < t0 - 0.5)
+        assert np.median(r.weights[calm, 1]) > 0.6
+    # 7 of 12 here, 55 of 96 over seeds 0-95 (module docstring)
+    assert sum(dipped) >= 5, dipped
 
 
 def test_bottom_weight_is_zero_while_hidden_and_recovers() -> None:

@@ -1,8 +1,10 @@
 """The paper's Table I: success rate and duration per method × experiment, from the lockstep sim.
 
 Every (experiment, repetition) has one seed, shared by all methods: each method meets the same
-receivers, sensor noise and timing (common random numbers), so differences between methods
-come from the methods. The simulation never learns which method it is running.
+receivers, sensor noise and timing (common random numbers: the sensor model takes the same draws
+every frame whatever the arms hide, since stop 27), so differences between methods come from the
+methods, and :func:`paired_outcomes` compares two methods run by run. The simulation never
+learns which method it is running.
 """
 
 from __future__ import annotations
@@ -32,9 +34,12 @@ from handover.bench.sweep import (
 from handover.sim.scenario import Scenario, load_scenario
 
 __all__ = [
+    "PAIRED_REPORT",
     "PAPER_TABLE1",
+    "PairedOutcomes",
     "Table1",
     "format_table1",
+    "paired_outcomes",
     "progress_bar",
     "run_table1",
     "seed_for",
@@ -133,7 +138,70 @@ class Table1:
             "ran_now": None if self.sweep is None else self.sweep.ran,
             "reused": None if self.sweep is None else self.sweep.reused,
             "results": results,
+            "paired": [
+                {
+                    "methods": [po.method_a, po.method_b],
+                    "experiment": po.experiment,
+                    "both": po.both,
+                    "only_first": po.only_a,
+                    "only_second": po.only_b,
+                    "neither": po.neither,
+                    "p_value": round(po.p_value, 4),
+                }
+                for a, b in PAIRED_REPORT
+                for e in sorted({e for _, e in self.cells})
+                if (a, e) in self.cells and (b, e) in self.cells
+                for po in (paired_outcomes(self, a, b, e),)
+            ],
         }
+
+
+@dataclass(frozen=True)
+class PairedOutcomes:
+    """Two methods on the same seeds of one experiment: how often each delivered where the
+    other did not, and the exact (binomial) McNemar p-value of that split."""
+
+    method_a: str
+    method_b: str
+    experiment: int
+    both: int
+    only_a: int
+    only_b: int
+    neither: int
+
+    @property
+    def p_value(self) -> float:
+        n = self.only_a + self.only_b
+        return 1.0 if n == 0 else float(stats.binomtest(self.only_a, n, 0.5).pvalue)
+
+
+def paired_outcomes(t: Table1, method_a: str, method_b: str, experiment: int) -> PairedOutcomes:
+    """Run-by-run comparison of two methods' cells (paired by seed); raises KeyError naming the
+    cells the table has when one is missing."""
+    try:
+        ca, cb = t.cells[(method_a, experiment)], t.cells[(method_b, experiment)]
+    except KeyError:
+        raise KeyError(
+            f"no cell ({method_a!r} or {method_b!r}, Exp-{experiment}); the table has "
+            f"{sorted(t.cells)}"
+        ) from None
+    a = {r.seed: r.success for r in ca.results}
+    b = {r.seed: r.success for r in cb.results}
+    seeds = sorted(a.keys() & b.keys())
+    return PairedOutcomes(
+        method_a,
+        method_b,
+        experiment,
+        both=sum(a[s] and b[s] for s in seeds),
+        only_a=sum(a[s] and not b[s] for s in seeds),
+        only_b=sum(b[s] and not a[s] for s in seeds),
+        neither=sum(not a[s] and not b[s] for s in seeds),
+    )
+
+
+#: The comparisons the report prints when both methods are in the table: ours and the plain
+#: average, each against the paper's weighted fusion.
+PAIRED_REPORT = (("kalman", "weighted"), ("average", "weighted"))
 
 
 def run_table1(
@@ -235,6 +303,21 @@ def format_table1(t: Table1) -> str:
                 parts.append(f"Exp-{e}: " + ", ".join(f"{k} {v}" for k, v in sorted(f.items())))
         lines.append(f"  {m:10} " + ("; ".join(parts) or "none"))
     lines.append("")
+    pairs = [(a, b) for a, b in PAIRED_REPORT if a in methods and b in methods]
+    if pairs:
+        lines.append(
+            "paired by seed (same receivers and sensor noise): both delivered / only the first "
+            "/ only the second / neither, exact McNemar p"
+        )
+        for a, b in pairs:
+            parts = []
+            for e in exps:
+                po = paired_outcomes(t, a, b, e)
+                parts.append(
+                    f"Exp-{e} {po.both}/{po.only_a}/{po.only_b}/{po.neither} p={po.p_value:.2f}"
+                )
+            lines.append(f"  {a} vs {b}: " + "; ".join(parts))
+        lines.append("")
     reused = t.sweep.reused if t.sweep is not None else 0
     where = t.sweep.where if t.sweep is not None else f"{t.jobs} worker(s)"
     if reused and t.sweep is not None:

@@ -19,7 +19,9 @@ real one does (SPEC §3):
 * hidden: LOW confidence and the previous output repeated exactly;
 * when too little of the torso is seen for a while, the body is lost and frames come empty.
 
-The model never sees which fusion method consumes its frames.
+The model never sees which fusion method consumes its frames, and it takes the same random
+draws every frame whatever it sees (common random numbers): two runs of one seed with different
+methods share their sensor noise frame by frame.
 """
 
 from __future__ import annotations
@@ -462,15 +464,22 @@ class SensorModel:
         if self._smooth.any():
             self._advance_smooth(dt)
             self.corr[self._smooth] = self._lags[2][self._smooth]
+        # Common random numbers: every frame takes the same draws from the stream, whatever is
+        # seen and whether a body is tracked, so two runs of one seed whose robots move
+        # differently (two fusion methods) see the same noise frame by frame: their paired
+        # difference is the methods', not the noise's (README, "Paired runs").
+        white = self.rng.normal(0.0, self._white_sigma[:, None], (NUM_JOINTS, 3))
+        for dof, rows in self._t_groups:
+            white[rows] = self.rng.standard_t(dof, (rows.size, 3)) * self._white_sigma[rows, None]
+        drift_unit = self.rng.normal(0.0, 1.0, (NUM_JOINTS, 3))
+        flicker_u, snap_u = self.rng.random((2, NUM_JOINTS))
+        spurious = self._spurious_low_mask(dt) if tk.spurious_low_fraction > 0.0 else None
         if not self.tracked:
             self.est = None
             self.out = None
             return BodyFrame.trusted(bodies_in_view=0, body=None, **frame_kw)
         true_cam = pose.apply_inverse(joints_world)
         ray = true_cam / np.maximum(np.linalg.norm(true_cam, axis=1, keepdims=True), 1e-9)
-        white = self.rng.normal(0.0, self._white_sigma[:, None], (NUM_JOINTS, 3))
-        for dof, rows in self._t_groups:
-            white[rows] = self.rng.standard_t(dof, (rows.size, 3)) * self._white_sigma[rows, None]
         meas = (
             true_cam
             + self.bias_const
@@ -489,24 +498,22 @@ class SensorModel:
         if partial.any():
             g = np.clip(tk.follow_gain * frac[partial], 0.0, 1.0)[:, None]
             est[partial] += g * (meas[partial] - est[partial])
-            est[partial] += self.rng.normal(
-                0.0, tk.drift_sigma_m * np.sqrt(dt), (int(partial.sum()), 3)
-            )
+            est[partial] += drift_unit[partial] * (tk.drift_sigma_m * np.sqrt(dt))
         out = est.copy()
         if partial.any():
             idx = np.flatnonzero(partial)
             p_flick = tk.flicker_probability * (1.0 - frac[idx])
-            flick = self.rng.random(idx.size) < p_flick
+            flick = flicker_u[idx] < p_flick
             if flick.any():
                 fi = idx[flick]
-                snap = np.minimum(gap[fi], tk.flicker_max_m) * self.rng.random(fi.size)
+                snap = np.minimum(gap[fi], tk.flicker_max_m) * snap_u[fi]
                 out[fi] -= ray[fi] * snap[:, None]  # towards the sensor: the occluder's depth
         out[hidden] = self.out[hidden]  # the tracker repeats what it cannot see
         self.out = out
         conf = np.full(NUM_JOINTS, int(Confidence.MEDIUM), dtype=np.uint8)
         conf[~full] = int(Confidence.LOW)
-        if tk.spurious_low_fraction > 0.0:
-            conf[self._spurious_low_mask(dt)] = int(Confidence.LOW)
+        if spurious is not None:
+            conf[spurious] = int(Confidence.LOW)
         # orientations: world → camera
         if self._q_cam_world is None or self._q_cam_world[0] is not pose:
             self._q_cam_world = (pose, matrices_to_wxyz(pose.rotation.T[None])[0])
