@@ -15,6 +15,7 @@ from handover.sim.scenario import load_scenario, load_sensor_model, with_sensor_
 from handover.sim.sensor_fit import (
     HAND_JOINTS_ALL,
     QUANTILE_LEVELS,
+    TORSO_JOINTS_FIT,
     RealTrack,
     fit_tracker_noise,
     ks_distance,
@@ -111,6 +112,31 @@ def test_a_pair_measures_the_scatter_correlated_between_joints() -> None:
     assert abs(flat.joint_correlation["torso"]) < 0.05
 
 
+def test_an_outlier_on_one_axis_drops_its_whole_joint_from_the_correlation(
+    recwarn: pytest.WarningsRecorder,
+) -> None:
+    """A flipped joint far out on one axis only: the joint-frame leaves the estimate whole, so
+    the frame means stay defined on every axis (a per-axis mask made them empty: a warning, and
+    NaN for the whole class on the real pairs)."""
+    rng = np.random.default_rng(8)
+    n, rho, sigma = 400, 0.5, 0.005
+
+    def noise() -> np.ndarray:
+        own = rng.normal(0.0, 1.0, (n, NUM_JOINTS, 3))
+        common = rng.normal(0.0, 1.0, (n, 1, 3))
+        return sigma * (math.sqrt(1.0 - rho) * own + math.sqrt(rho) * common)
+
+    a, b = noise(), noise()
+    torso = list(TORSO_JOINTS_FIT)
+    # in 30 frames every torso joint is far out on y only: those frames keep their joints on x
+    # and z and none on y, unless whole joints are dropped
+    a[:30, torso, 1] += 0.5
+    p = measure_pair("pair", _track(a, "a"), _track(b, "b"))
+    assert math.isfinite(p.joint_correlation["torso"])
+    assert p.joint_correlation["torso"] == pytest.approx(rho, abs=0.15)
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
+
+
 def test_ks_distance_on_samples_and_on_quantile_tables() -> None:
     rng = np.random.default_rng(5)
     x = rng.normal(size=5000)
@@ -129,6 +155,24 @@ def test_the_packaged_fitted_model_loads_and_applies() -> None:
     sc = with_sensor_model(load_scenario("default"), "prior")
     assert all(s.noise.hands is None for s in sc.sensors)
     assert load_scenario("default").sensors[0].noise.hands is not None
+
+
+@pytest.mark.slow
+def test_a_simulated_pair_measures_the_joint_correlation_the_model_draws() -> None:
+    """The default model's wander, measured on a simulated pair the way the real pairs were:
+    each hand's joints share what the model mixes in (0.12, from the real pairs; the estimator
+    reads ~0.02 high at these sizes), the torso's a little less than the body's 0.54 (the rigid
+    fit between the sensors takes part of a common motion out)."""
+    from handover.tools.fit_sensor import simulated_tracks
+
+    sc = load_scenario("default")
+    noise = sc.sensors[0].noise
+    assert noise.hands is not None
+    assert noise.hands.joint_correlation == pytest.approx(0.12)
+    a, b = list(simulated_tracks(sc, 0, 30.0).values())[:2]
+    rho = measure_pair("sim pair", a, b).joint_correlation
+    assert 0.05 <= rho["hands"] <= 0.22, rho
+    assert 0.35 <= rho["torso"] <= 0.62, rho
 
 
 @pytest.mark.slow

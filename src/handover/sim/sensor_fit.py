@@ -372,10 +372,24 @@ def _joint_correlation(centred: FloatArray) -> float:
     scale = 1.482602218505602 * float(np.nanmedian(np.abs(x)))
     if not scale > 0.0:
         return math.nan
-    x[np.abs(x) > 5.0 * scale] = np.nan
+    # a joint-frame with any component that far out goes as a whole: a half-masked joint would
+    # count towards the frame's joints on one axis and not on another
+    x[(np.abs(x) > 5.0 * scale).any(axis=-1)] = np.nan
     if int((np.isfinite(x[..., 0]).sum(axis=1) >= 2).sum()) < 10:
         return math.nan
     return estimate_joint_correlation(x, math.sqrt(float(np.nanmean(x * x))))
+
+
+def _per_hand_rows(centred: FloatArray, joints: NDArray[np.intp]) -> FloatArray:
+    """(frames, joints, 3) of the hands' class as (2·frames, 4, 3): each frame's left hand
+    joints, then its right hand joints, as rows of their own."""
+    sides = [
+        [k for k, jj in enumerate(joints) if Joint(int(jj)).name.endswith(f"_{side}")]
+        for side in ("LEFT", "RIGHT")
+    ]
+    if len(sides[0]) != len(sides[1]):
+        raise ValueError(f"the hands' class is not two equal sides: {sides}")
+    return np.concatenate([centred[:, ks, :] for ks in sides], axis=0)
 
 
 def measure_pair(name: str, a: RealTrack, b: RealTrack) -> PairStatistics:
@@ -436,7 +450,10 @@ def measure_pair(name: str, a: RealTrack, b: RealTrack) -> PairStatistics:
         scatter[cname] = float(np.sqrt(np.mean(spread))) if spread else math.nan
         finite = [x for x in taus if math.isfinite(x)]
         corr[cname] = float(np.median(finite)) if finite else math.nan
-        rho[cname] = _joint_correlation(centred)
+        # The model's common wander is one per group (the body; each hand), so each hand's
+        # joints are measured as a group of their own: pooled, the two hands' eight joints
+        # would read a within-hand ρ as 3ρ/7.
+        rho[cname] = _joint_correlation(centred if cname != "hands" else _per_hand_rows(centred, j))
     h = np.array(HAND_JOINTS_ALL)
     one_low = (ca[:, h] ^ cb[:, h]) if known else np.zeros((ia.size, h.size), bool)
     low_dis = float(np.mean(one_low)) if known else math.nan

@@ -164,7 +164,8 @@ def write_sensor_model(
         if f.joint_correlation is not None:
             out["joint_correlation"] = (
                 f.joint_correlation,
-                "fitted: pair scatter correlated between the joints of a frame, jitter removed",
+                "fitted: pair scatter correlated between the joints of a frame's group (the body; "
+                "each hand), jitter removed",
             )
         else:
             out["joint_correlation"] = (
