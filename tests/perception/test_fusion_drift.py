@@ -67,6 +67,7 @@ def _run(
     bottom_first: bool = False,
     again_at_s: float = 1e9,
     watch: Callable[[FusionEngine, float], None] | None = None,
+    hold_until_polished: bool = False,
 ) -> tuple[FusionEngine, list, Pose]:
     """Both sensors watch a moving person; from ``knock_at_s`` the bottom camera is 5 cm / 3°
     off where its calibration puts it (and from ``again_at_s`` knocked once more). (engine,
@@ -78,7 +79,10 @@ def _run(
     eng = FusionEngine(
         ("top", "bottom"),
         _calibration(),
-        FusionParams(method="weighted", refine=RefineParams(mode=mode)),  # type: ignore[arg-type]
+        FusionParams(
+            method="weighted",
+            refine=RefineParams(mode=mode, hold_until_polished=hold_until_polished),  # type: ignore[arg-type]
+        ),
     )
     out = []
     hand = int(Joint.HAND_LEFT)
@@ -176,6 +180,35 @@ def test_an_applied_refinement_resolves_the_flag_for_delivery_before_the_test_cl
     flagged = next(e.t_ns / 1e9 for e in events if e.kind == "flagged")
     before = [d for t, d, *_ in out if flagged + 0.05 < t < applied - 0.05]
     assert before and all(d == ("bottom",) for d in before)
+
+
+def test_with_hold_until_polished_delivery_waits_for_the_polished_refinement() -> None:
+    """``refine.hold_until_polished``: FusedHands names the sensor from the flag until an
+    applied refinement meets the polish targets, through the coarser ones before it, and not
+    after; without it, the first applied refinement lifts the hold (the test above)."""
+    rp = RefineParams()
+    eng, out, _ = _run("apply", 24.0, 4.0, hold_until_polished=True)
+    events = eng.take_events()
+    applied = [e for e in events if e.kind == "applied"]
+    assert applied and all(e.refinement is not None for e in applied)
+    first = applied[0].refinement
+    assert first is not None and first.rotation_se_deg > rp.target_rotation_se_deg, (
+        "the first refinement must be coarse for this test to see the hold"
+    )
+    polished = next(
+        e
+        for e in applied
+        if e.refinement is not None
+        and e.refinement.rotation_se_deg <= rp.target_rotation_se_deg
+        and e.refinement.translation_se_m <= rp.target_translation_se_m
+    )
+    t_first, t_pol = applied[0].t_ns / 1e9, polished.t_ns / 1e9
+    held = [d for t, d, *_ in out if t_first + 0.05 < t < t_pol - 0.05]
+    assert held and all(d == ("bottom",) for d in held)
+    assert all(d == () for t, d, *_ in out if t > t_pol + 0.05)
+    # the same frames without the hold: free from the first refinement on
+    _, free, _ = _run("apply", 24.0, 4.0)
+    assert all(d == () for t, d, *_ in free if t_first + 0.05 < t < t_pol - 0.05)
 
 
 def test_a_refinement_contradicted_by_later_frames_is_unresolved_again() -> None:

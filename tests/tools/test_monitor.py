@@ -160,10 +160,18 @@ def test_monitor_shows_which_sensor_drifted_by_how_much_and_since_when(
     wait_until(lambda: "resolved by an applied" in mon.render(), 5, "the resolution")
     line = next(x for x in mon.render().splitlines() if x.startswith("calibration"))
     assert line.startswith("calibration: bottom flagged since 10:11:12, resolved by an applied")
+    assert "(delivery allowed; verifying)" in line
+    # refine.hold_until_polished: resolved, but held while the refinement is polished
+    pub.put(health.model_copy(update={"gauges": resolved | {"drift_bottom_held": 1.0}}))
+    wait_until(lambda: "polished" in mon.render(), 5, "the hold")
+    line = next(x for x in mon.render().splitlines() if x.startswith("calibration"))
+    assert "(delivery held while the refinement is polished)" in line
     ok = DriftState("bottom", "top", False, None, 3.0, 29.4, 8.0, 0.2, 60, 1)
+    pub.put(health.model_copy(update={"gauges": drift_gauges((ok,)) | {"drift_bottom_held": 1.0}}))
+    wait_until(lambda: "being polished" in mon.render(), 5, "the hold after the flag cleared")
     pub.put(health.model_copy(update={"gauges": drift_gauges((ok,))}))
     wait_until(
-        lambda: "agrees with the reference" in mon.render(), 5, "the cleared flag at the monitor"
+        lambda: "agrees with the reference:" in mon.render(), 5, "the cleared flag at the monitor"
     )
     # the accelerometers: which one tilted
     from handover.perception.tilt import TiltState, tilt_gauges

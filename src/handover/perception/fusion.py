@@ -338,6 +338,7 @@ class FusionEngine:
         #: resolved until a drift window made wholly after it disagrees again (contradicted)
         #: or the flag clears.
         self._resolved: dict[str, int] = {}
+        self._last_upkeep_ns = 0  # the aligned time of the latest upkeep (episodes' clock)
         self._proposed: set[str] = set()
         self._rejected_reasons: dict[str, tuple[str, ...]] = {}
         self._refinements = 0
@@ -522,6 +523,7 @@ class FusionEngine:
     def _upkeep(self, now_ns: int) -> None:
         """After each accepted frame: flag transitions, blending, refinement tries."""
         assert self._drift is not None
+        self._last_upkeep_ns = now_ns
         flagged = self._drift.flagged()
         if flagged != self._flagged:
             states = {st.sensor_id: st for st in self._drift.states()}
@@ -629,6 +631,32 @@ class FusionEngine:
         """Flagged sensors that no applied refinement has resolved: the fused hands may be off
         by the drift (``FusedHands.calibration_drift``; the planner holds delivery)."""
         return tuple(s for s in self._flagged if s not in self._resolved)
+
+    @property
+    def polishing_drift(self) -> tuple[str, ...]:
+        """Sensors whose applied refinement is still coarser than the polish targets while
+        more frames can still improve it (the episode's window is not full)."""
+        rp = self.params.refine
+        out = []
+        for sid, r in self._applied.items():
+            episode = self._episode_ns.get(sid)
+            if episode is None or self._last_upkeep_ns - episode >= rp.window_s * 1e9:
+                continue
+            if (
+                r.rotation_se_deg > rp.target_rotation_se_deg
+                or r.translation_se_m > rp.target_translation_se_m
+            ):
+                out.append(sid)
+        return tuple(out)
+
+    @property
+    def delivery_hold(self) -> tuple[str, ...]:
+        """``FusedHands.calibration_drift``: the unresolved flags, and with
+        ``refine.hold_until_polished`` the refinements still being polished."""
+        held = self.unresolved_drift
+        if self.params.refine.hold_until_polished:
+            held += tuple(s for s in self.polishing_drift if s not in held)
+        return held
 
     def _try_refinement(self, sensor_id: str, since_ns: int, now_ns: int, full: bool) -> None:
         assert self._refiner is not None and self._drift is not None
@@ -1032,7 +1060,7 @@ class FusionEngine:
             sensor_ids=self.sensor_ids,
             left=hands["left"],
             right=hands["right"],
-            calibration_drift=self.unresolved_drift,
+            calibration_drift=self.delivery_hold,
         )
 
 

@@ -95,6 +95,11 @@ class RefineParams(BaseModel):
     k_sigma: float = Field(default=4.0, gt=0.0)
     #: An applied refinement is blended in over this long (s of sensor time).
     blend_s: float = Field(default=1.0, ge=0.0)
+    #: Hold delivery (``FusedHands.calibration_drift``) while an applied refinement is still
+    #: coarser than the targets above and more frames can still polish it: a first refinement
+    #: (≤ 1° / 10 mm) can be 2-3 cm off at the hands, a polished one is as good as an
+    #: installed calibration.
+    hold_until_polished: bool = False
 
     @field_validator("joints")
     @classmethod

@@ -242,8 +242,10 @@ class FusionService:
         gauges |= drift_gauges(states)
         gauges |= tilt_gauges(self.engine.tilt_states())
         resolved = self.engine.resolved_drift
+        held = self.engine.delivery_hold
         for st in states:
             gauges[f"drift_{st.sensor_id}_resolved"] = float(st.sensor_id in resolved)
+            gauges[f"drift_{st.sensor_id}_held"] = float(st.sensor_id in held)
         flagged = [st for st in states if st.flagged]
         if flagged:
             status = "degraded"

@@ -140,17 +140,28 @@ class Monitor:
                 f"{v['mm']:.0f} mm, {v['deg']:.1f}° (statistic {v['stat']:.0f}, flags above "
                 f"{v['threshold']:.0f})"
             )
+            held = bool(g.get(f"drift_{sid}_held", 0.0))
             if v["flag"]:
                 since = time.strftime(
                     "%H:%M:%S", time.localtime(g.get(f"drift_{sid}_since_s", 0.0))
                 )
                 if g.get(f"drift_{sid}_resolved", 0.0):
+                    state = (
+                        "delivery held while the refinement is polished"
+                        if held
+                        else "delivery allowed; verifying"
+                    )
                     out.append(
                         f"calibration: {sid} flagged since {since}, resolved by an applied "
-                        f"refinement (delivery allowed; verifying): {fig}"
+                        f"refinement ({state}): {fig}"
                     )
                 else:
                     out.append(f"calibration DRIFT: {sid} flagged since {since}: {fig}")
+            elif held:
+                out.append(
+                    f"calibration: {sid} agrees with the reference, its refinement is being "
+                    f"polished (delivery held): {fig}"
+                )
             else:
                 out.append(f"calibration: {sid} agrees with the reference: {fig}")
         if not sensors and hands is not None and hands.calibration_drift:
