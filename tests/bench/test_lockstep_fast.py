@@ -31,24 +31,28 @@ pytestmark = [
 ]
 
 SC = load_scenario("default")
-CASES = [(m, e) for m in ("weighted", "kalman", "top") for e in (1, 2, 3, 4)]
+# (method, experiment, repetition): repetition 0 of each, and one that fails by place (which
+# repetitions do depends on the noise sample: docs/results/table1_hand_wander/runs.csv)
+CASES = [(m, e, 0) for m in ("weighted", "kalman", "top") for e in (1, 2, 3, 4)] + [
+    ("weighted", 2, 10)
+]
 
 
 @cache
-def run(method: str, experiment: int, arm_step: str) -> HandoverResult:
+def run(method: str, experiment: int, rep: int, arm_step: str) -> HandoverResult:
     settings = SimSettings(fusion=FusionParams(method=method), arm_step=arm_step)  # type: ignore[arg-type]
     fast_rays = geometry._compiled
     if arm_step == "python":
         geometry._compiled = None  # the reference rays too (numpy)
     try:
-        return run_handover(SC, experiment, seed_for(0, experiment, 0), settings, trace=True)
+        return run_handover(SC, experiment, seed_for(0, experiment, rep), settings, trace=True)
     finally:
         geometry._compiled = fast_rays
 
 
-@pytest.mark.parametrize(("method", "experiment"), CASES)
-def test_compiled_step_gives_the_reference_handover(method: str, experiment: int) -> None:
-    ref, fast = run(method, experiment, "python"), run(method, experiment, "compiled")
+@pytest.mark.parametrize(("method", "experiment", "rep"), CASES)
+def test_compiled_step_gives_the_reference_handover(method: str, experiment: int, rep: int) -> None:
+    ref, fast = run(method, experiment, rep, "python"), run(method, experiment, rep, "compiled")
     assert fast.as_dict() | {"error_left_m": None, "error_right_m": None} == ref.as_dict() | {
         "error_left_m": None,
         "error_right_m": None,
@@ -66,6 +70,6 @@ def test_compiled_step_gives_the_reference_handover(method: str, experiment: int
 
 
 def test_the_seeds_cover_deliveries_and_failures() -> None:
-    results = [run(m, e, "python") for m, e in CASES]
+    results = [run(m, e, r, "python") for m, e, r in CASES]
     assert any(r.success for r in results)
     assert len({r.reason for r in results if not r.success}) >= 2
