@@ -12,6 +12,7 @@ import re
 from collections import defaultdict
 from pathlib import Path
 
+import msgpack
 import pytest
 
 from handover import codec
@@ -134,9 +135,33 @@ def _times(path: Path) -> dict[str, list[int]]:
     return out
 
 
+#: Keys whose ``seq`` numbers their own messages one by one (others count their publisher's
+#: ticks, shared between keys): for these the span of ``seq`` says how many were sent.
+OWN_SEQ = (BASE_CMD,)
+
+
+def _published(path: Path) -> dict[str, int]:
+    """Per :data:`OWN_SEQ` key, how many its publisher sent from the first recorded message
+    to the last (the span of their ``seq``): on a loaded machine the transport drops
+    best-effort samples on the way to the recorder, and what the publisher did is the rate;
+    what arrived is reported beside it. A sparse key like the base's 10 Hz commands (~20 in
+    a run) loses a fifth of its rate to five drops (a busy suite run, stop 27)."""
+    seqs: dict[str, list[int]] = defaultdict(list)
+    for rec in iter_log(path, list(OWN_SEQ)):
+        try:
+            obj = msgpack.unpackb(rec.data, raw=False)
+        except (ValueError, msgpack.ExtraData, msgpack.FormatError, msgpack.StackError):
+            continue
+        if isinstance(obj, dict) and isinstance(obj.get("seq"), int):
+            seqs[rec.key].append(obj["seq"])
+    return {k: v[-1] - v[0] + 1 for k, v in seqs.items() if len(v) >= 2 and v == sorted(v)}
+
+
 @pytest.mark.slow
 def test_every_key_publishes_at_the_rate_of_the_table(up_log: Path) -> None:
     times = _times(up_log)
+    published = _published(up_log)
+    lost: dict[str, int] = {}
     loops = _loop_rates(up_log)
     stalled = _stalled_s(up_log)
     measured: dict[str, float] = {}
@@ -162,6 +187,10 @@ def test_every_key_publishes_at_the_rate_of_the_table(up_log: Path) -> None:
             publisher = PUBLISHER_OF.get(info.pattern, "").format(sensor_id=sid)
             stall_s = min(stalled.get(publisher, 0.0), 0.5 * span_s)
             hz_running = (len(ts) - 1) / (span_s - stall_s)  # over the time it ran
+            sent = published.get(k, len(ts))
+            if sent > len(ts):
+                lost[k] = sent - len(ts)
+            hz_sent = (max(sent, len(ts)) - 1) / span_s  # what the publisher did
             lo, hi = MARGINS.get(info.pattern, DEFAULT_MARGIN)
             floor = lo * info.rate_hz
             loop = loops.get(LOOP_OF.get(info.pattern, "").format(sensor_id=sid))
@@ -172,13 +201,16 @@ def test_every_key_publishes_at_the_rate_of_the_table(up_log: Path) -> None:
                     floor = min(floor, LOOP_MARGIN * loop_hz)
                 if loop_hz < SATURATED * _asked_hz(service):
                     floor = min(floor, SATURATED_MARGIN * min(info.rate_hz, loop_hz))
-            if not (floor <= max(hz, hz_running) and hz <= hi * info.rate_hz):
+            if not (floor <= max(hz, hz_running, hz_sent) and hz <= hi * info.rate_hz):
                 failures.append(
                     f"{k}: {hz:.1f} Hz against {info.rate_hz:g} ({info.rate}), allowed "
                     f"{floor:.1f}-{hi * info.rate_hz:.1f}"
                     + (f" ({hz_running:.2f} Hz over the time {publisher} ran)" if stall_s else "")
                 )
     report = "\n".join(f"{k}: {v:.1f} Hz" for k, v in sorted(measured.items()))
+    report += "\nlost on the way to the recorder: " + (
+        ", ".join(f"{k} {n} of {published[k]}" for k, n in sorted(lost.items())) or "none"
+    )
     report += "\nstalled: " + ", ".join(f"{k} {v:.1f} s" for k, v in sorted(stalled.items()))
     report += "\nloops: " + ", ".join(
         f"{k} {hz:.1f} Hz ({over:.0%} overran)" for k, (hz, over) in sorted(loops.items())
