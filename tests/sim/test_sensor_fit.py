@@ -90,18 +90,20 @@ def test_a_pair_splits_per_joint_bias_from_scatter() -> None:
     assert not math.isnan(p.correlation_time_s["hands"])  # white: one frame
 
 
+def _common_noise(rng: np.random.Generator, n: int, rho: float, sigma: float) -> np.ndarray:
+    """(n, 32, 3) noise of per-axis σ whose share ρ is common to the joints of a frame."""
+    own = rng.normal(0.0, 1.0, (n, NUM_JOINTS, 3))
+    common = rng.normal(0.0, 1.0, (n, 1, 3))
+    return sigma * (math.sqrt(1.0 - rho) * own + math.sqrt(rho) * common)
+
+
 def test_a_pair_measures_the_scatter_correlated_between_joints() -> None:
     """A common part of each frame's scatter (the body fit moving as a whole) is measured as
     the share of its variance; independent joints measure none."""
     rng = np.random.default_rng(5)
     n, rho, sigma = 3000, 0.5, 0.005
-
-    def noise() -> np.ndarray:
-        own = rng.normal(0.0, 1.0, (n, NUM_JOINTS, 3))
-        common = rng.normal(0.0, 1.0, (n, 1, 3))
-        return sigma * (math.sqrt(1.0 - rho) * own + math.sqrt(rho) * common)
-
-    p = measure_pair("pair", _track(noise(), "a"), _track(noise(), "b"))
+    a, b = _common_noise(rng, n, rho, sigma), _common_noise(rng, n, rho, sigma)
+    p = measure_pair("pair", _track(a, "a"), _track(b, "b"))
     # the rigid fit takes a little of the common part out (six degrees of freedom per pair)
     assert p.joint_correlation["torso"] == pytest.approx(rho, abs=0.12)
     flat = measure_pair(
@@ -120,13 +122,7 @@ def test_an_outlier_on_one_axis_drops_its_whole_joint_from_the_correlation(
     NaN for the whole class on the real pairs)."""
     rng = np.random.default_rng(8)
     n, rho, sigma = 400, 0.5, 0.005
-
-    def noise() -> np.ndarray:
-        own = rng.normal(0.0, 1.0, (n, NUM_JOINTS, 3))
-        common = rng.normal(0.0, 1.0, (n, 1, 3))
-        return sigma * (math.sqrt(1.0 - rho) * own + math.sqrt(rho) * common)
-
-    a, b = noise(), noise()
+    a, b = _common_noise(rng, n, rho, sigma), _common_noise(rng, n, rho, sigma)
     torso = list(TORSO_JOINTS_FIT)
     # in 30 frames every torso joint is far out on y only: those frames keep their joints on x
     # and z and none on y, unless whole joints are dropped
