@@ -570,10 +570,7 @@ class FusionEngine:
             if episode is None or sid in self._blends:
                 continue
             applied = self._applied.get(sid)
-            polishing = applied is not None and (
-                applied.rotation_se_deg > rp.target_rotation_se_deg
-                or applied.translation_se_m > rp.target_translation_se_m
-            )
+            polishing = applied is not None and not rp.polished(applied)
             full = now_ns - episode >= rp.window_s * 1e9  # more frames cannot help any more
             if not st.flagged and (not polishing or full):
                 self._episode_ns.pop(sid, None)  # resolved, as well as it can be
@@ -642,10 +639,7 @@ class FusionEngine:
             episode = self._episode_ns.get(sid)
             if episode is None or self._last_upkeep_ns - episode >= rp.window_s * 1e9:
                 continue
-            if (
-                r.rotation_se_deg > rp.target_rotation_se_deg
-                or r.translation_se_m > rp.target_translation_se_m
-            ):
+            if not rp.polished(r):
                 out.append(sid)
         return tuple(out)
 
@@ -734,11 +728,7 @@ class FusionEngine:
                 )
             return
         rp = self.params.refine
-        on_target = (
-            r.rotation_se_deg <= rp.target_rotation_se_deg
-            and r.translation_se_m <= rp.target_translation_se_m
-        )
-        if rp.mode == "propose" and not (on_target or full):
+        if rp.mode == "propose" and not (rp.polished(r) or full):
             return  # nothing is in use meanwhile: propose the best the frames allow
         self._refinements += 1
         refined = self._refined_calibration(sensor_id, r, robot_T_ref, now_ns, moved, since_ns)

@@ -101,6 +101,13 @@ class RefineParams(BaseModel):
     #: installed calibration.
     hold_until_polished: bool = False
 
+    def polished(self, r: Refinement) -> bool:
+        """Whether ``r``'s standard errors meet the polish targets."""
+        return (
+            r.rotation_se_deg <= self.target_rotation_se_deg
+            and r.translation_se_m <= self.target_translation_se_m
+        )
+
     @field_validator("joints")
     @classmethod
     def _joints(cls, v: tuple[int, ...]) -> tuple[int, ...]:
