@@ -13,6 +13,7 @@ from handover.perception.align import (
     AlignParams,
     HandOffsetState,
     applied_offset,
+    shift_hand_offsets,
     update_hand_offsets,
 )
 from handover.perception.fusion import FusionParams
@@ -187,6 +188,57 @@ def test_three_sensors_learn_against_the_mean_of_all() -> None:
     assert abs(got[1, 0]) < 0.001 and np.abs(got[:, 1:]).max() < 0.001
     for k, want in ((0, 0.03), (2, -0.03)):
         assert 0.6 < got[k, 0] / want < 1.0  # most of the way (see the two-sensor test)
+
+
+@pytest.mark.parametrize("n_sensors", [2, 3])
+def test_a_shift_is_what_learning_through_the_new_mapping_would_have_given(n_sensors: int) -> None:
+    """Sensor 1 reads the hand ``knock`` off (a mapping error) beside its view-dependent
+    offset; the mapping is then corrected by ``-knock``. Carrying the offsets across gives
+    each sensor's offset as learned with the right mapping from the start, and the two go on
+    alike."""
+    p = AlignParams()
+    rng = np.random.default_rng(3)
+    view = [rng.normal(0.0, 0.015, 3) for _ in range(n_sensors)]
+    knock = np.array([0.04, -0.03, 0.02])
+    knocked = [v + (knock if k == 1 else 0.0) for k, v in enumerate(view)]
+    shifted, straight = HandOffsetState(n_sensors), HandOffsetState(n_sensors)
+    t = _co_observe(shifted, knocked, 4.0, p, phase_s=0.005)
+    _co_observe(straight, view, 4.0, p, phase_s=0.005)
+    assert np.linalg.norm(applied_offset(shifted, 1, t, p) - applied_offset(straight, 1, t, p)) > (
+        0.01
+    )
+    shift_hand_offsets(shifted, 1, -knock, p)
+    for k in range(n_sensors):
+        np.testing.assert_allclose(
+            applied_offset(shifted, k, t, p), applied_offset(straight, k, t, p), atol=1e-12
+        )
+    # the recent readings moved too: both go on learning alike from the corrected readings
+    t_next = t + DT
+    t = _co_observe(shifted, view, 2.0, p, phase_s=0.005, t0=t_next)
+    _co_observe(straight, view, 2.0, p, phase_s=0.005, t0=t_next)
+    for k in range(n_sensors):
+        np.testing.assert_allclose(
+            applied_offset(shifted, k, t, p), applied_offset(straight, k, t, p), atol=1e-12
+        )
+
+
+def test_a_shift_moves_nothing_that_was_never_learned() -> None:
+    p = AlignParams()
+    st = HandOffsetState(2)
+    shift_hand_offsets(st, 1, np.array([0.05, 0.0, 0.0]), p)
+    np.testing.assert_array_equal(st.offset_m, np.zeros((2, 3)))
+    assert list(st.learned_fraction) == [0.0, 0.0]
+
+
+def test_the_learned_fraction_is_the_estimate_of_a_common_residual_of_one() -> None:
+    """It is the filter run on a constant residual: with ±0.5 m offsets (inside no gate, so
+    through the filter directly) sensor 0's estimate over its residual is the fraction."""
+    p = AlignParams(gate_m=10.0)
+    st = HandOffsetState(2)
+    t = _co_observe(st, [np.array([0.5, 0.0, 0.0]), np.array([-0.5, 0.0, 0.0])], 3.0, p)
+    assert 0.3 < st.learned_fraction[0] < 1.0
+    assert st.offset_m[0, 0] == pytest.approx(0.5 * st.learned_fraction[0], rel=1e-12)
+    assert applied_offset(st, 0, t, p)[0] == pytest.approx(st.offset_m[0, 0])
 
 
 # -- in the fusion ----------------------------------------------------------------------------

@@ -68,6 +68,7 @@ def _run(
     again_at_s: float = 1e9,
     watch: Callable[[FusionEngine, float], None] | None = None,
     hold_until_polished: bool = False,
+    on_refinement: str = "shift",
 ) -> tuple[FusionEngine, list, Pose]:
     """Both sensors watch a moving person; from ``knock_at_s`` the bottom camera is 5 cm / 3°
     off where its calibration puts it (and from ``again_at_s`` knocked once more). (engine,
@@ -82,6 +83,7 @@ def _run(
         FusionParams(
             method="weighted",
             refine=RefineParams(mode=mode, hold_until_polished=hold_until_polished),  # type: ignore[arg-type]
+            align=AlignParams(on_refinement=on_refinement),  # type: ignore[arg-type]
         ),
     )
     out = []
@@ -286,18 +288,32 @@ def test_kalman_leans_on_the_sensor_whose_calibration_promises_less_error(noise:
         assert 0.35 < share_of_bottom < 0.65, share_of_bottom  # equal noise: the middle
 
 
-def test_an_applied_refinement_forgets_every_sensors_hand_offset() -> None:
+@pytest.mark.parametrize("on_refinement", ["forget", "shift"])
+def test_an_applied_refinement_takes_the_knock_out_of_every_sensors_hand_offset(
+    on_refinement: str,
+) -> None:
     """Before the refinement, the top sensor learned an offset against a consensus that held
-    half the knocked bottom's error; the refinement removes that error, so it must go too."""
-    seen: list[tuple[float, str, float]] = []  # (t, calibration in use, |top's left offset|)
+    half the knocked bottom's error; the refinement removes that error, so it must go too:
+    forgotten with the rest (``forget``), or carried across the refinement's change at the
+    hand (``shift``), which keeps what the offsets learned of anything else (here nothing:
+    the sensors' only difference is the knock)."""
+    seen: list[tuple[float, str, float, bool]] = []  # (t, calibration, |top's offset|, blend)
 
     def watch(eng: FusionEngine, t: float) -> None:
         assert eng._offsets is not None
         st = eng._offsets["left"]
         off = applied_offset(st, 0, t, eng.params.align)
-        seen.append((t, eng.calibration.calibration_id, float(np.linalg.norm(off))))
+        seen.append(
+            (t, eng.calibration.calibration_id, float(np.linalg.norm(off)), bool(eng._blends))
+        )
 
-    _run("apply", 12.0, 4.0, watch=watch)
-    first = next(k for k, (_, cid, _) in enumerate(seen) if cid != "cell")
+    _run("apply", 12.0, 4.0, watch=watch, on_refinement=on_refinement)
+    first = next(k for k, (_, cid, _, _) in enumerate(seen) if cid != "cell")
     assert seen[first - 1][2] > 0.005  # learned the knock as an offset before
-    assert seen[first][2] < 0.002  # forgotten at the refinement (a frame's learning at most)
+    if on_refinement == "forget":
+        assert seen[first][2] < 0.002  # forgotten at the refinement (a frame's learning at most)
+    else:
+        blended = next(k for k in range(first, len(seen)) if not seen[k][3])
+        # carried down with the blend, to what the refinement leaves (a few mm at the hand)
+        assert seen[blended][2] < 0.35 * seen[first - 1][2]
+        assert seen[blended][2] < 0.004

@@ -42,7 +42,8 @@ have no timestamps to measure it): a pose held out for a handover lasts seconds.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -53,6 +54,7 @@ __all__ = [
     "AlignParams",
     "HandOffsetState",
     "applied_offset",
+    "shift_hand_offsets",
     "update_hand_offsets",
 ]
 
@@ -88,6 +90,14 @@ class AlignParams(BaseModel):
     #: A residual beyond this is a tracking error (a flicker, a swapped hand), not an offset:
     #: ~7σ of the fitted bias and wander together.
     gate_m: float = Field(default=0.15, gt=0.0)
+    #: When a refinement moves a sensor's mapping: ``shift`` carries every learned offset
+    #: across the known change of that sensor's reading at the hand
+    #: (:func:`shift_hand_offsets`); ``forget`` starts them all again from zero (the
+    #: behaviour before stop 28).
+    on_refinement: Literal["shift", "forget"] = Field(
+        default="shift",
+        description="what a refinement does to the learned offsets: 'shift' or 'forget'",
+    )
 
 
 #: Confident frames kept per sensor: this one and two before it, so a frame of another sensor
@@ -136,6 +146,10 @@ class HandOffsetState:
     used_t_s: FloatArray = field(init=False)
     #: each sensor's latest frame time (confident or not): its frame period
     frame_t_s: FloatArray = field(init=False)
+    #: (n,) how much of a residual that every comparison so far had in common the estimate
+    #: holds at ``t_s`` (the filter run on residuals of 1: it is linear, and its gains do not
+    #: depend on the residuals), so :func:`shift_hand_offsets` moves it by what it learned
+    learned_fraction: FloatArray = field(init=False)
 
     def __post_init__(self) -> None:
         n = self.n_sensors
@@ -145,6 +159,7 @@ class HandOffsetState:
         self.history = [[] for _ in range(n)]
         self.used_t_s = np.full((n, n), -np.inf)
         self.frame_t_s = np.full(n, -np.inf)
+        self.learned_fraction = np.zeros(n)
 
     def reset(self, index: int) -> None:
         self.offset_m[index] = 0.0
@@ -154,6 +169,7 @@ class HandOffsetState:
         self.used_t_s[index, :] = -np.inf
         self.used_t_s[:, index] = -np.inf
         self.frame_t_s[index] = -np.inf
+        self.learned_fraction[index] = 0.0
 
 
 def _share_variance(shares: FloatArray, variances: FloatArray) -> float:
@@ -173,6 +189,45 @@ def applied_offset(
     if not math.isfinite(t0):
         return np.zeros(3)
     return state.offset_m[index] * math.exp(-max(t_s - t0, 0.0) / params.hold_s)  # type: ignore[no-any-return]
+
+
+def shift_hand_offsets(
+    state: HandOffsetState, index: int, shift_in_robot_m: FloatArray, params: AlignParams
+) -> None:
+    """Carry the learned offsets across a known change of sensor ``index``'s mapping, which
+    moves its reading of the hand by ``shift_in_robot_m`` (the new mapping minus the old one,
+    at the hand).
+
+    Every offset is learned from residuals, a reading minus the consensus of the sensors
+    that saw the hand with it, in which sensor ``index`` had the share ``s`` its variance
+    gives it: under the new mapping its residuals would each have been ``(1 − s)·shift``
+    larger, every other sensor's ``−s·shift``. The filter is linear, so each estimate moves
+    by that times the fraction of a common residual it holds (``learned_fraction``): exactly
+    what running it again on the re-mapped residuals would give, for a hand that stayed
+    where the offsets were learned (a hand held out for a handover). A refinement that removes
+    a knocked sensor's error thus removes the share of it the others learned, and keeps what
+    they learned of the sensors' view-dependent offsets, which the refinement did not touch.
+    Shares are those of each sensor's latest confident frame (its calibration's promise at
+    the hand beside the tracker's bias), over the sensors that have learned an offset. The
+    variances are kept (the residuals' timing is unchanged); the gate is not re-run."""
+    shift = np.asarray(shift_in_robot_m, dtype=np.float64)
+    learned = np.isfinite(state.t_s)
+    if learned[index]:
+        b2 = params.bias_sigma_m**2
+        inv = np.array(
+            [
+                1.0 / (b2 + (h[0].extra_variance_m2 if h else 0.0)) if ok else 0.0
+                for h, ok in zip(state.history, learned, strict=True)
+            ]
+        )
+        share = float(inv[index] / np.sum(inv))
+        for k in np.flatnonzero(learned):
+            coef = (1.0 if k == index else 0.0) - share
+            state.offset_m[k] += state.learned_fraction[k] * coef * shift
+    # its recent readings are compared with the others' frames still to come: move them too
+    state.history[index] = [
+        replace(s, position_in_robot_m=s.position_in_robot_m + shift) for s in state.history[index]
+    ]
 
 
 def update_hand_offsets(
@@ -248,8 +303,9 @@ def update_hand_offsets(
         decay = math.exp(-max(t_s - t0, 0.0) / params.hold_s)
         mean = state.offset_m[index] * decay
         var = float(state.variance_m2[index]) * decay**2 + p0 * (1.0 - decay**2)
+        fraction = float(state.learned_fraction[index]) * decay
     else:
-        mean, var = np.zeros(3), p0
+        mean, var, fraction = np.zeros(3), p0, 0.0
     # Update: each sensor's wander enters the residual as its bias does; the frames are
     # correlated, so one frame dt apart counts as dt / 2τ of an independent sample (the
     # effective sample size of a correlated series).
@@ -259,5 +315,6 @@ def update_hand_offsets(
     gain = var / (var + r_var)
     state.offset_m[index] = mean + gain * (residual - mean)
     state.variance_m2[index] = (1.0 - gain) * var
+    state.learned_fraction[index] = fraction + gain * (1.0 - fraction)
     state.t_s[index] = t_s
     return True

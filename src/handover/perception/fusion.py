@@ -60,6 +60,7 @@ from handover.perception.align import (
     AlignParams,
     HandOffsetState,
     applied_offset,
+    shift_hand_offsets,
     update_hand_offsets,
 )
 from handover.perception.confidence import (
@@ -221,6 +222,9 @@ class _SensorFront:
     views: dict[Side, SensorView] = field(
         default_factory=lambda: {"left": SensorView(), "right": SensorView()}
     )
+    #: Each hand's joint in the camera frame at this sensor's latest frame that had it: where
+    #: a change of this sensor's mapping moves the learned hand offsets.
+    hand_in_camera_m: dict[Side, FloatArray] = field(default_factory=dict)
 
 
 class _Method(ABC):
@@ -557,7 +561,7 @@ class FusionEngine:
             # clamped: frames of another sensor may carry a slightly earlier aligned stamp
             frac = min(max((now_ns - b.start_ns) / max(b.end_ns - b.start_ns, 1), 0.0), 1.0)
             f = self._fronts[self._index[b.target_id or sid]]
-            f.robot_T_camera = _interpolate_pose(b.from_pose, b.to_pose, frac)
+            self._move_front(f, _interpolate_pose(b.from_pose, b.to_pose, frac))
             f.time_offset_ns = round(b.from_offset_ns + frac * (b.to_offset_ns - b.from_offset_ns))
             if frac >= 1.0:
                 del self._blends[sid]
@@ -586,6 +590,19 @@ class FusionEngine:
             period = rp.polish_period_s if applied is not None else rp.period_s
             self._next_try_ns[sid] = now_ns + int(period * 1e9)
             self._try_refinement(sid, episode, now_ns, full)
+
+    def _move_front(self, f: _SensorFront, robot_T_camera: Pose) -> None:
+        """Map sensor ``f`` with ``robot_T_camera`` from now on, and carry the hand offsets
+        learned through its old mapping across the change of its reading at each hand."""
+        old, f.robot_T_camera = f.robot_T_camera, robot_T_camera
+        if self._offsets is None or self.params.align.on_refinement != "shift":
+            return
+        i = self._index[f.sensor_id]
+        for side, st in self._offsets.items():
+            q = f.hand_in_camera_m.get(side)
+            if q is not None:
+                shift = robot_T_camera.apply(q) - old.apply(q)
+                shift_hand_offsets(st, i, shift, self.params.align)
 
     def _check_resolved(self) -> None:
         """A refinement resolves its sensor's flag until the drift test, on a window of frames
@@ -765,8 +782,10 @@ class FusionEngine:
             target_id=moved,
         )
         # Every sensor's offset was learned against a consensus that held the moved sensor's
-        # error (half of it, with two sensors): keeping the others' would carry it on.
-        self._reset_offsets()
+        # error (half of it, with two sensors): keeping them as they are would carry it on.
+        # ``shift``: the blend carries them across the change (``_move_front``).
+        if self.params.align.on_refinement == "forget":
+            self._reset_offsets()
         old_fronts = {x.sensor_id: (x.robot_T_camera, x.time_offset_ns) for x in self._fronts}
         self._use(refined)
         for x in self._fronts:  # the blend moves the sensor there; the others stay as they were
@@ -939,6 +958,8 @@ class FusionEngine:
             hand_j = HAND_JOINTS[side][0]
             pos = joints[hand_j] if joints is not None else None
             c = update_hand_confidence(f.conf[side], t_s, pos, self.params.confidence)
+            if cam is not None and not c.occluded:
+                f.hand_in_camera_m[side] = cam[hand_j]
             if self._offsets is not None:
                 st = self._offsets[side]
                 seen = None if pos is None or c.occluded else pos
