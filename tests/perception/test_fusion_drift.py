@@ -173,11 +173,15 @@ def test_an_applied_refinement_resolves_the_flag_for_delivery_before_the_test_cl
     events = eng.take_events()
     applied = next(e.t_ns / 1e9 for e in events if e.kind == "applied")
     cleared = next(e.t_ns / 1e9 for e in events if e.kind == "cleared")
-    # frames between the refinement and the clearing: the drift test still flags the sensor,
-    # FusedHands no longer names it (the planner may deliver)
-    between = [(d, f) for t, d, _, f in out if applied + 0.05 < t < cleared - 0.05]
+    # frames between the refinement (once blended in) and the clearing: the drift test still
+    # flags the sensor, FusedHands no longer names it (the planner may deliver)
+    blended = applied + RefineParams().blend_s
+    between = [(d, f) for t, d, _, f in out if blended + 0.05 < t < cleared - 0.05]
     assert between, (applied, cleared)
     assert all(f == ("bottom",) and d == () for d, f in between)
+    # while it blends in, the hold stays
+    blending = [d for t, d, *_ in out if applied + 0.05 < t < blended - 0.05]
+    assert blending and all(d == ("bottom",) for d in blending)
     # and before the refinement, from the flag on, it named it
     flagged = next(e.t_ns / 1e9 for e in events if e.kind == "flagged")
     before = [d for t, d, *_ in out if flagged + 0.05 < t < applied - 0.05]
@@ -208,9 +212,10 @@ def test_with_hold_until_polished_delivery_waits_for_the_polished_refinement() -
     held = [d for t, d, *_ in out if t_first + 0.05 < t < t_pol - 0.05]
     assert held and all(d == ("bottom",) for d in held)
     assert all(d == () for t, d, *_ in out if t > t_pol + 0.05)
-    # the same frames without the hold: free from the first refinement on
+    # the same frames without the hold: free once the first refinement is blended in
     _, free, _ = _run("apply", 24.0, 4.0)
-    assert all(d == () for t, d, *_ in free if t_first + 0.05 < t < t_pol - 0.05)
+    blended = t_first + rp.blend_s
+    assert all(d == () for t, d, *_ in free if blended + 0.05 < t < t_pol - 0.05)
 
 
 def test_a_refinement_contradicted_by_later_frames_is_unresolved_again() -> None:
@@ -317,3 +322,20 @@ def test_an_applied_refinement_takes_the_knock_out_of_every_sensors_hand_offset(
         # carried down with the blend, to what the refinement leaves (a few mm at the hand)
         assert seen[blended][2] < 0.35 * seen[first - 1][2]
         assert seen[blended][2] < 0.004
+
+
+def test_delivery_is_held_while_the_first_refinement_blends_in_and_not_for_a_polish() -> None:
+    """Until the first refinement is in place the hands move with its blend, mapped by neither
+    calibration; a polish moves them within the refinement's stated error."""
+    seen: list[tuple[tuple[str, ...], bool, bool]] = []  # (hold, blending, first refinement)
+
+    def watch(eng: FusionEngine, t: float) -> None:
+        b = eng._blends.get("bottom")
+        seen.append((eng.delivery_hold, b is not None, b is not None and b.first))
+
+    _run("apply", 16.0, 4.0, watch=watch)
+    first = [hold for hold, blending, is_first in seen if blending and is_first]
+    polish = [hold for hold, blending, is_first in seen if blending and not is_first]
+    assert len(first) >= 25 and all(h == ("bottom",) for h in first)  # its whole 1 s blend
+    assert polish and all(h == () for h in polish)
+    assert seen[-1][0] == ()

@@ -775,3 +775,30 @@ def test_no_delivery_while_a_calibration_drift_is_flagged() -> None:
     kinds = [e.reason for e in r.events[n0:]]
     assert any("hold lifted" in k for k in kinds)
     assert r.step(fused(r.t), at_desired(r)).status.calibration_drift == ()
+
+
+@pytest.mark.parametrize("restart", [True, False])
+def test_a_lifted_hold_starts_the_still_hands_average_again(restart: bool) -> None:
+    """The hands averaged under a hold were mapped with a calibration the fusion has since
+    replaced: once the hold lifts, the average starts again and delivery waits ``settle_s``
+    on hands mapped the new way (``restart_still_after_hold``; off: the average runs on)."""
+    r = rig(settle_s=1.0, restart_still_after_hold=restart)
+    r.to_track()
+    r.run(0.3, arm=arm_state())
+    for _ in range(200):  # 2 s of still hands under the hold: the average is long enough
+        r.step(fused(r.t).model_copy(update={"calibration_drift": ("bottom",)}), at_desired(r))
+        assert r.state == "track"
+    assert r.planner._still.still_for_s(r.t / 1e9) > 1.0
+    r.step(fused(r.t), at_desired(r))  # the hold lifts
+    lifted = next(e for e in reversed(r.events) if "hold lifted" in e.reason)
+    assert ("average starts again" in lifted.reason) == restart
+    ticks = 0
+    while r.state == "track" and ticks < 400:
+        r.step(fused(r.t), at_desired(r))
+        ticks += 1
+    assert r.state == "deliver"
+    waited_s = (r.events[-1].stamp_ns - lifted.stamp_ns) / 1e9
+    if restart:
+        assert waited_s >= 1.0  # a whole settle_s on hands mapped the new way
+    else:
+        assert waited_s < 0.2

@@ -185,6 +185,8 @@ class _Blend:
     end_ns: int
     #: The sensor it moves (the flagged one, or the reference: ``FusionEngine._moved_sensor``).
     target_id: str = ""
+    #: The episode's first refinement (not a polish): delivery is held until it is in place.
+    first: bool = False
 
 
 @dataclass
@@ -662,9 +664,13 @@ class FusionEngine:
 
     @property
     def delivery_hold(self) -> tuple[str, ...]:
-        """``FusedHands.calibration_drift``: the unresolved flags, and with
-        ``refine.hold_until_polished`` the refinements still being polished."""
+        """``FusedHands.calibration_drift``: the unresolved flags, an episode's first applied
+        refinement until it is blended in (until then the hands are mapped by neither the old
+        calibration nor the new one, and move with the blend), and with
+        ``refine.hold_until_polished`` the refinements still being polished. A polish is not
+        held: it moves the hands by no more than the refinement's stated error."""
         held = self.unresolved_drift
+        held += tuple(s for s, b in self._blends.items() if b.first and s not in held)
         if self.params.refine.hold_until_polished:
             held += tuple(s for s in self.polishing_drift if s not in held)
         return held
@@ -780,6 +786,7 @@ class FusionEngine:
             now_ns,
             now_ns + blend_ns,
             target_id=moved,
+            first=previous is None,
         )
         # Every sensor's offset was learned against a consensus that held the moved sensor's
         # error (half of it, with two sensors): keeping them as they are would carry it on.

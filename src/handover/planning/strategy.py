@@ -85,6 +85,11 @@ class PlannerParams(BaseModel):
     settle_s: float = Field(default=2.0, ge=0.0)
     #: How the still hands' location and speed are estimated (module still_hands).
     still: StillHandsParams = Field(default_factory=StillHandsParams)
+    #: When the fusion lifts a delivery hold (``FusedHands.calibration_drift`` empties: a
+    #: drift resolved by a refinement, or cleared), start the still hands' average again: the
+    #: hands before were mapped with a calibration the fusion no longer uses, centimetres off.
+    #: The delivery then waits ``settle_s`` more.
+    restart_still_after_hold: bool = True
     resume_after_s: float = Field(default=0.1, ge=0.0)
     #: Tracking counts as lost only after this long untrackable: one frame whose weight dips
     #: under the threshold (1 % of clean frames per hand, by the choice of α) is not a loss.
@@ -260,9 +265,13 @@ class HandoverPlanner:
                 ev,
             )
         else:
+            restart = self.p.restart_still_after_hold
+            if restart:
+                self._still.reset()  # the hands it averaged were mapped with another calibration
             self._note(
                 now_ns,
-                "delivery hold lifted: the calibration agrees again, or a refinement resolved it",
+                "delivery hold lifted: the calibration agrees again, or a refinement resolved it"
+                + ("; the still hands' average starts again" if restart else ""),
                 ev,
             )
         self.calibration_drift = drift
