@@ -15,6 +15,7 @@ from typing import Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from handover.transport.realtime import MAX_PRIORITY
 from handover.transport.zenoh_config import ZenohSettings
 
 __all__ = [
@@ -57,6 +58,10 @@ class ServiceSettings(BaseModel):
     #: liveliness token. A settings *file* must say which (see :func:`load_settings`).
     deployment: Deployment = "simulation"
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
+    #: SCHED_FIFO priority of every thread of the service, 1 to 49; 0: ordinary scheduling
+    #: (:mod:`handover.transport.realtime`). A real cell's files set it; the host must allow
+    #: it (the systemd units grant ``LimitRTPRIO=40``), or the service does not start.
+    realtime_priority: int = Field(default=0, ge=0, le=MAX_PRIORITY)
     zenoh: ZenohSettings = Field(default_factory=ZenohSettings)
 
     def simulated_parts(self) -> list[str]:

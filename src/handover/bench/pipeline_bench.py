@@ -49,6 +49,11 @@ from handover.sim.scenario import load_scenario
 from handover.sim.sessions import simulate_scripted_occlusion
 from handover.tools.procs import ManagedProcess, free_port, handover_cmd, wait_for_port
 from handover.transport.bus import open_session
+from handover.transport.realtime import (
+    RECOMMENDED_PRIORITIES,
+    apply_realtime_priority,
+    restore_ordinary_scheduling,
+)
 from handover.transport.zenoh_config import ZenohSettings
 
 __all__ = ["STAGES", "Case", "default_cases", "main", "run"]
@@ -57,8 +62,11 @@ __all__ = ["STAGES", "Case", "default_cases", "main", "run"]
 _RELAY = """
 import sys, threading
 from handover.transport.bus import open_session
+from handover.transport.realtime import apply_realtime_priority
 from handover.transport.zenoh_config import ZenohSettings
+apply_realtime_priority(int(sys.argv[4]))
 s = open_session(ZenohSettings.model_validate_json(sys.argv[1]))
+apply_realtime_priority(int(sys.argv[4]))
 pub = s.declare_publisher(sys.argv[3], express=True)
 s.declare_subscriber(sys.argv[2], lambda smp: pub.put(smp.payload.to_bytes()))
 threading.Event().wait()
@@ -117,15 +125,45 @@ class _Seen:
     seen_sources: set[int]
 
 
-def _start_stage(name: str, z: ZenohSettings, logs: Path, work_s: float) -> ManagedProcess:
-    argv = handover_cmd("run", name, *z.to_args(), "--set", f"added_work_s={work_s!r}")
+def _priorities(realtime: bool) -> dict[str, int]:
+    """Each process's SCHED_FIFO priority (0: ordinary). This process plays the sensors, so
+    it takes theirs; a relay stands for the hops it replaces."""
+    if not realtime:
+        return dict.fromkeys(("router", "arm_ctrl", "fusion", "planner", "sensors", "relay"), 0)
+    p = RECOMMENDED_PRIORITIES
+    return {
+        "router": p["router"],
+        "arm_ctrl": p["arm_ctrl"],
+        "fusion": p["fusion"],
+        "planner": p["planner"],
+        "sensors": p["kinect_top"],
+        "relay": p["fusion"],
+    }
+
+
+def _start_stage(
+    name: str, z: ZenohSettings, logs: Path, work_s: float = 0.0, priority: int = 0
+) -> ManagedProcess:
+    argv = handover_cmd(
+        "run", name, *z.to_args(), "--set", f"realtime_priority={priority}",
+        *(("--set", f"added_work_s={work_s!r}") if work_s else ()),
+    )  # fmt: skip
     return ManagedProcess(name, argv, log_path=logs / f"{name}.log")
 
 
 def run(
-    seconds: float = 10.0, cases: list[Case] | None = None, zenoh_mode: str = "client"
+    seconds: float = 10.0,
+    cases: list[Case] | None = None,
+    zenoh_mode: str = "client",
+    realtime: bool = False,
 ) -> dict[str, Any]:
+    """``realtime``: every process of the pipeline, this one included, under SCHED_FIFO at a
+    real cell's priorities (:data:`RECOMMENDED_PRIORITIES`); this process's threads go back
+    to ordinary scheduling when it returns."""
     check_zenoh_mode(zenoh_mode)  # before any process is started
+    prio = _priorities(realtime)
+    if realtime:
+        apply_realtime_priority(prio["sensors"])  # fails here, before anything is started
     sc = load_scenario("default")
     cases = cases or default_cases(30.0, len(sc.sensor_ids))
     top_rate = max(c.rate_hz for c in cases)
@@ -139,17 +177,15 @@ def run(
     with tempfile.TemporaryDirectory() as td:
         logs = Path(td)
         procs = [
-            ManagedProcess("router", handover_cmd("router", "-l", ep), log_path=logs / "router.log")
+            ManagedProcess(
+                "router",
+                handover_cmd("router", "-l", ep, "--realtime-priority", str(prio["router"])),
+                log_path=logs / "router.log",
+            )
         ]
         try:
             wait_for_port("127.0.0.1", port)
-            procs.append(
-                ManagedProcess(
-                    "arm_ctrl",
-                    handover_cmd("run", "arm_ctrl", *z.to_args()),
-                    log_path=logs / "arm.log",
-                )
-            )
+            procs.append(_start_stage("arm_ctrl", z, logs, priority=prio["arm_ctrl"]))
             # the bare transport of the same three hops, through two relay processes
             for a, b in (("bench/relay/0", "bench/relay/1"), ("bench/relay/1", "bench/relay/2")):
                 procs.append(
@@ -162,11 +198,13 @@ def run(
                             z.model_dump_json(),
                             a,
                             b,
+                            str(prio["relay"]),
                         ],
                         log_path=logs / "relay.log",
                     )
                 )
             s = open_session(z)
+            apply_realtime_priority(prio["sensors"])  # zenoh's threads of this session
             lock = threading.Lock()
             seen = _Seen(set(), {}, {}, [], [], set())
             t_start = [0]
@@ -205,8 +243,8 @@ def run(
             }
             for case in cases:
                 stages = [
-                    _start_stage("fusion", z, logs, case.fusion_work_s),
-                    _start_stage("planner", z, logs, case.planner_work_s),
+                    _start_stage("fusion", z, logs, case.fusion_work_s, prio["fusion"]),
+                    _start_stage("planner", z, logs, case.planner_work_s, prio["planner"]),
                 ]
                 try:
                     _warm_up(s, pubs, by_sensor, stages + procs)
@@ -223,7 +261,14 @@ def run(
         finally:
             for p in reversed(procs):
                 p.stop()
-    out["_meta"] = {"seconds": seconds, "top_rate_hz": top_rate, "zenoh_mode": zenoh_mode}
+            if realtime:
+                restore_ordinary_scheduling()
+    out["_meta"] = {
+        "seconds": seconds,
+        "top_rate_hz": top_rate,
+        "zenoh_mode": zenoh_mode,
+        "priorities": prio,
+    }
     return out
 
 
@@ -334,12 +379,18 @@ def _run_case(
     }
 
 
-def main(seconds: float = 10.0, zenoh_mode: str = "client") -> dict[str, Any]:
-    r = run(seconds, zenoh_mode=zenoh_mode)
+def main(
+    seconds: float = 10.0, zenoh_mode: str = "client", realtime: bool = False
+) -> dict[str, Any]:
+    r = run(seconds, zenoh_mode=zenoh_mode, realtime=realtime)
     how = "zenoh clients of the router" if zenoh_mode == "client" else "zenoh peers linked directly"
+    sched = "ordinary scheduling"
+    if realtime:
+        pr = r["_meta"]["priorities"]
+        sched = "SCHED_FIFO " + ", ".join(f"{k} {v}" for k, v in pr.items())
     print(
         "pipeline latency per message (router, fusion, planner, arm_ctrl in their own processes "
-        f"on loopback, {how}; {seconds:g} s per case); ms"
+        f"on loopback, {how}; {sched}; {seconds:g} s per case); ms"
     )
     head = f"  {'stage':22}" + "".join(f"{c:>9}" for c in ("p50", "p99", "max"))
     for name, v in r.items():
@@ -381,5 +432,6 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("seconds", nargs="?", type=float, default=10.0)
     ap.add_argument("--zenoh-mode", choices=ZENOH_MODES, default="client")
+    ap.add_argument("--realtime", action="store_true")
     a = ap.parse_args()
-    main(a.seconds, a.zenoh_mode)
+    main(a.seconds, a.zenoh_mode, a.realtime)

@@ -31,6 +31,7 @@ TAKES = {
     "--rate": ("hop", "recorder", "loop-gaps"),
     "-n": ("hop",),
     "--zenoh-mode": ("hop", "pipeline"),
+    "--realtime": ("pipeline",),
 }
 
 
@@ -43,7 +44,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if name != "sweep" and args.file is not None:
         raise UsageError(f"bench {name} takes no file argument (got {args.file!r})")
     for flag, benches in TAKES.items():
-        if getattr(args, flag.lstrip("-").replace("-", "_")) is not None and name not in benches:
+        given = getattr(args, flag.lstrip("-").replace("-", "_"))
+        if given is not None and given is not False and name not in benches:
             raise UsageError(f"bench {name} takes no {flag}; it is for: {', '.join(benches)}")
     if args.seconds is not None and not args.seconds > 0:
         raise UsageError(f"--seconds must be > 0 (got {args.seconds})")
@@ -62,8 +64,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
         r = recorder_bench.main(_seconds(args, 4.0), args.rate or 10_000.0, args.queue_mb)
     elif name == "pipeline":
         from handover.bench import pipeline_bench
+        from handover.transport.realtime import RealtimeError
 
-        r = pipeline_bench.main(_seconds(args, 10.0), args.zenoh_mode or "client")
+        try:
+            r = pipeline_bench.main(
+                _seconds(args, 10.0), args.zenoh_mode or "client", realtime=args.realtime
+            )
+        except RealtimeError as exc:
+            raise UsageError(f"bench pipeline --realtime: {exc}") from None
     elif name == "fusion":
         from handover.bench import fusion_bench
 
@@ -214,6 +222,13 @@ def register(add: Add) -> None:
         help="hop, pipeline: how the processes join zenoh: client (through the router, the "
         "default deployment) or peer (each also listens on loopback and links to the others "
         "directly: one transit a hop instead of two)",
+    )
+    sp.add_argument(
+        "--realtime",
+        action="store_true",
+        help="pipeline: run the router, sensors, fusion, planner and arm controller under "
+        "SCHED_FIFO at a real cell's priorities (services/*/real.toml; needs root or "
+        "RLIMIT_RTPRIO ≥ 40)",
     )
     sp.add_argument(
         "--queue-mb",

@@ -38,6 +38,7 @@ def cmd_router(args: argparse.Namespace) -> int:
     setup_logging(args.log_level)
     stop = stop_event()
     notifier = SystemdNotifier()
+    _realtime("router", args.realtime_priority)
     try:
         session = open_session(s)
     except zenoh.ZError as exc:
@@ -47,6 +48,7 @@ def cmd_router(args: argparse.Namespace) -> int:
         ) from None
     try:
         # hold a reference: zenoh undeclares a token whose Python object is collected
+        _realtime("router", args.realtime_priority)  # zenoh's threads, started with the session
         token = session.liveliness().declare_token(alive_key("router"))
         # sessions opened and closed since start, from zenoh's transport events
         events = TransportWatch(session, history=True)
@@ -83,6 +85,17 @@ def cmd_router(args: argparse.Namespace) -> int:
     return 0
 
 
+def _realtime(name: str, priority: int) -> None:
+    from handover.transport.realtime import RealtimeError, apply_realtime_priority
+
+    try:
+        n = apply_realtime_priority(priority)
+    except RealtimeError as exc:
+        raise UsageError(f"{name} cannot start: {exc}") from None
+    if n:
+        log.info("%s: %d threads under SCHED_FIFO, priority %d", name, n, priority)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from handover.config import ConfigError, load_settings
     from handover.transport.bus import Bus
@@ -100,6 +113,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     zs = zenoh_settings(args, settings.zenoh)
     setup_logging(args.log_level or settings.log_level)
     stop = stop_event()
+    _realtime(settings.name, settings.realtime_priority)  # before zenoh starts its threads
     try:
         bus = Bus(zs, settings.name, stop)
     except Exception as exc:  # noqa: BLE001 - zenoh raises its own error types; report and exit
@@ -107,6 +121,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             return 0
         print(f"handover run {settings.name}: cannot open zenoh session: {exc}", file=sys.stderr)
         return 1
+    _realtime(settings.name, settings.realtime_priority)  # ...and any it had already
     with bus:
         try:
             runner(settings, bus, stop)
@@ -185,6 +200,14 @@ def register(add: Add) -> None:
         "router", cmd_router, "run a zenoh router in this process (default tcp/127.0.0.1:7447)"
     )
     add_log_level(sp)
+    sp.add_argument(
+        "--realtime-priority",
+        type=int,
+        default=0,
+        metavar="N",
+        help="SCHED_FIFO priority of the router's threads, 1-49 (a real cell: 30, as its "
+        "unit sets); 0 (default): ordinary scheduling",
+    )
 
     sp = add(
         "run",

@@ -31,6 +31,7 @@ from handover.perception.drift import drift_gauges
 from handover.perception.fusion import FusionEngine, FusionParams, check_method
 from handover.perception.tilt import tilt_gauges
 from handover.transport.bus import Bus
+from handover.transport.realtime import yielding_priority
 from handover.transport.runtime import Periodic, ServiceStartError, run_service
 
 __all__ = ["FusionService", "FusionSettings"]
@@ -210,9 +211,12 @@ class FusionService:
                 time.sleep(self.settings.added_work_s)
             if out is not None:
                 self._publish(out)
-            # after the publish: the upkeep only acts on later frames (FusionEngine.fuse_frame)
-            self.engine.finish_frame()
-        self._calibration_upkeep()
+            # after the publish: the upkeep only acts on later frames (FusionEngine.fuse_frame),
+            # so under SCHED_FIFO the next stages' threads may preempt it
+            with yielding_priority():
+                self.engine.finish_frame()
+        with yielding_priority():
+            self._calibration_upkeep()
         now = time.time_ns()
         if now - self._last_out_ns > 1e9 / self.rate_hz:
             self._publish(self.engine.tick(now))
