@@ -104,10 +104,36 @@ def test_bench_passes_the_zenoh_mode_on(monkeypatch: pytest.MonkeyPatch) -> None
     from handover.bench import hop_bench, pipeline_bench
     from handover.cli import main
 
-    seen: list[tuple[str, str]] = []
+    seen: list[tuple[str, ...]] = []
     monkeypatch.setattr(hop_bench, "main", lambda rate, n, mode: seen.append(("hop", mode)))
-    monkeypatch.setattr(pipeline_bench, "main", lambda s, mode: seen.append(("pipeline", mode)))
+    monkeypatch.setattr(
+        pipeline_bench,
+        "main",
+        lambda s, mode, realtime: seen.append(("pipeline", mode, "fifo" if realtime else "")),
+    )
     assert main(["bench", "hop", "--zenoh-mode", "peer"]) == 0
     assert main(["bench", "pipeline", "--zenoh-mode", "peer", "--seconds", "1"]) == 0
+    assert main(["bench", "pipeline", "--realtime"]) == 0
     assert main(["bench", "hop"]) == 0
-    assert seen == [("hop", "peer"), ("pipeline", "peer"), ("hop", "client")]
+    assert seen == [
+        ("hop", "peer"),
+        ("pipeline", "peer", ""),
+        ("pipeline", "client", "fifo"),
+        ("hop", "client"),
+    ]
+    assert main(["bench", "hop", "--realtime"]) == 2  # only the pipeline takes it
+
+
+def test_the_pipeline_bench_runs_each_process_at_a_real_cells_priority() -> None:
+    from handover.bench.pipeline_bench import _priorities
+    from handover.transport.realtime import RECOMMENDED_PRIORITIES as R
+
+    assert set(_priorities(False).values()) == {0}
+    p = _priorities(True)
+    assert (p["arm_ctrl"], p["router"], p["fusion"], p["planner"]) == (
+        R["arm_ctrl"],
+        R["router"],
+        R["fusion"],
+        R["planner"],
+    )
+    assert p["sensors"] == R["kinect_top"] == R["kinect_bottom"]

@@ -164,6 +164,16 @@ def run(
     prio = _priorities(realtime)
     if realtime:
         apply_realtime_priority(prio["sensors"])  # fails here, before anything is started
+    try:
+        return _measure(seconds, cases, zenoh_mode, prio)
+    finally:
+        if realtime:
+            restore_ordinary_scheduling()
+
+
+def _measure(
+    seconds: float, cases: list[Case] | None, zenoh_mode: str, prio: dict[str, int]
+) -> dict[str, Any]:
     sc = load_scenario("default")
     cases = cases or default_cases(30.0, len(sc.sensor_ids))
     top_rate = max(c.rate_hz for c in cases)
@@ -261,8 +271,6 @@ def run(
         finally:
             for p in reversed(procs):
                 p.stop()
-            if realtime:
-                restore_ordinary_scheduling()
     out["_meta"] = {
         "seconds": seconds,
         "top_rate_hz": top_rate,
