@@ -144,11 +144,14 @@ if [[ -n "$ROBOT_IP" && -z "$DESTDIR" ]] && ! grep -qE "^[^#]*[[:space:]]robot-p
   echo "$ROBOT_IP robot-pc" >>/etc/hosts
 fi
 
-# -- kernel: detect a dead cell link in seconds (deploy/sysctl/90-handover.conf) -------------------
+# -- kernel: detect a dead cell link in seconds (deploy/sysctl/90-handover.conf); keep the -------
+# -- real-time throttling on under the services' SCHED_FIFO (91-handover-rt.conf) ----------------
 if [[ "$HOST" != laptop ]]; then
   install -d -m 0755 "$root/etc/sysctl.d"
-  install -m 0644 "$here/sysctl/90-handover.conf" "$root/etc/sysctl.d/90-handover.conf"
-  [[ -z "$DESTDIR" ]] && sysctl -q -p /etc/sysctl.d/90-handover.conf
+  for f in 90-handover.conf 91-handover-rt.conf; do
+    install -m 0644 "$here/sysctl/$f" "$root/etc/sysctl.d/$f"
+    [[ -z "$DESTDIR" ]] && sysctl -q -p "/etc/sysctl.d/$f"
+  done
 fi
 
 # -- units ---------------------------------------------------------------------------------------

@@ -443,11 +443,26 @@ def host_files(lab: Lab) -> list[Path]:
     return made
 
 
+def _per_network_namespace(conf: Path) -> bool:
+    """Whether every setting of a sysctl file belongs to a network namespace (``net.*``): the
+    hosts here are namespaces of one machine, so a host-wide one (``kernel.*``) would change
+    the machine running the tests, not the host it stands for."""
+    keys = [
+        line.split("=", 1)[0].strip()
+        for line in conf.read_text().splitlines()
+        if line.strip() and not line.lstrip().startswith(("#", ";"))
+    ]
+    return all(k.startswith("net.") for k in keys)
+
+
 def apply_sysctl(lab: Lab, staged: Staged) -> dict[str, list[str]]:
-    """What install.sh put in /etc/sysctl.d on each host, applied in that host's namespace."""
+    """What install.sh put in /etc/sysctl.d on each host, applied in that host's namespace
+    (the files of network-namespaced settings; host-wide ones are installed, not applied)."""
     applied: dict[str, list[str]] = {}
     for key, h in lab.hosts.items():
         for f in sorted((staged.root(HOST_OF[key]) / "etc/sysctl.d").glob("*.conf")):
+            if not _per_network_namespace(f):
+                continue
             run_checked(lab.argv(key, ["sysctl", "-q", "-p", str(f)]))
             applied.setdefault(h.netns, []).append(f.name)
     return applied

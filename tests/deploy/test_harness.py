@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from . import netns
-from .cell import INSTALLED_BIN, exec_argv, parse_env_file, parse_unit
+from .cell import INSTALLED_BIN, _per_network_namespace, exec_argv, parse_env_file, parse_unit
 
 
 def test_env_file(tmp_path: Path) -> None:
@@ -63,3 +63,14 @@ def test_skips_without_iproute2(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(shutil, "which", lambda _: None)
     reason = netns.netns_unavailable_reason()
     assert reason is not None and "ip" in reason
+
+
+def test_only_network_namespaced_sysctl_files_are_applied_in_a_host_namespace(
+    tmp_path: Path,
+) -> None:
+    repo = Path(__file__).resolve().parents[2] / "deploy/sysctl"
+    assert _per_network_namespace(repo / "90-handover.conf")
+    assert not _per_network_namespace(repo / "91-handover-rt.conf")  # host-wide: kernel.*
+    mixed = tmp_path / "m.conf"
+    mixed.write_text("# c\nnet.ipv4.tcp_retries2 = 3\n\nkernel.sched_rt_runtime_us = 950000\n")
+    assert not _per_network_namespace(mixed)

@@ -141,6 +141,9 @@ def test_each_host_gets_its_units(staged: Staged) -> None:
     for h in HOST_OF.values():
         key = staged.root(h) / "etc/handover/tls/host.key"
         assert key.is_file() and (key.stat().st_mode & 0o777) == 0o640, h
+        sysctl = {p.name for p in (staged.root(h) / "etc/sysctl.d").glob("*.conf")}
+        want = set() if h == "laptop" else {"90-handover.conf", "91-handover-rt.conf"}
+        assert sysctl == want, h
 
 
 # -- sd_notify, as Type=notify and WatchdogSec= need it -----------------------------------------

@@ -220,3 +220,26 @@ def test_yielding_drops_one_level_for_the_block_and_comes_back() -> None:
     o, f = os.SCHED_OTHER, os.SCHED_FIFO
     # ordinary: untouched; 7 → 6 → 7; at the lowest level there is nothing to yield to
     assert r.stdout.strip() == str([(o, 0), (o, 0), (f, 7), (f, 6), (f, 7), (f, 1)])
+
+
+@needs_setpriv
+def test_a_service_the_host_does_not_allow_stops_with_one_line_and_status_2() -> None:
+    r = subprocess.run(
+        [
+            "prlimit", "--rtprio=0", "setpriv", "--bounding-set=-sys_nice",
+            *handover_cmd("run", "planner", "-e", "tcp/127.0.0.1:9",
+                          "--set", "realtime_priority=5"),
+        ],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )  # fmt: skip
+    if "setpriv" in r.stderr and r.returncode != 2:
+        pytest.skip(f"cannot drop CAP_SYS_NICE here: {r.stderr.strip()}")
+    assert r.returncode == 2, r.stdout + r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert (
+        len(lines) == 1 and "planner cannot start: realtime priority 5 is not allowed" in lines[0]
+    )
+    assert "LimitRTPRIO=5" in lines[0]
