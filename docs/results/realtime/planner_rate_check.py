@@ -7,30 +7,28 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 from handover.bench import pipeline_bench as pb
+from handover.tools.procs import ManagedProcess
+from handover.transport.zenoh_config import ZenohSettings
 
-orig = pb._start_stage
+_start = pb._start_stage
 
 
-def start(name, z, logs, work_s=0.0, priority=0):
-    p = orig(name, z, logs, work_s, priority)
-    if name == "planner":
-        p.stop()
-        argv = pb.handover_cmd(
-            "run",
-            name,
-            *z.to_args(),
-            "--set",
-            f"realtime_priority={priority}",
-            "--set",
-            f"rate_hz={sys.argv[1]}",
-        )
-        return pb.ManagedProcess(name, argv, log_path=logs / f"{name}.log")
-    return p
+def start(
+    name: str, z: ZenohSettings, logs: Path, work_s: float = 0.0, priority: int = 0
+) -> ManagedProcess:
+    if name != "planner":
+        return _start(name, z, logs, work_s, priority)
+    argv = pb.handover_cmd(
+        "run", name, *z.to_args(),
+        "--set", f"realtime_priority={priority}", "--set", f"rate_hz={sys.argv[1]}",
+    )  # fmt: skip
+    return ManagedProcess(name, argv, log_path=logs / f"{name}.log")
 
 
 pb._start_stage = start
 r = pb.run(10.0, cases=[pb.Case("1× (nominal)", 30.0)], realtime=True)
-c = r["1× (nominal)"]["stages"]
-print(sys.argv[1], {k: (round(v["p50_ms"], 2), round(v["p99_ms"], 2)) for k, v in c.items()})
+stages = r["1× (nominal)"]["stages"]
+print(sys.argv[1], {k: (round(v["p50_ms"], 2), round(v["p99_ms"], 2)) for k, v in stages.items()})
