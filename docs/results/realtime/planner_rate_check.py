@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from handover.bench import pipeline_bench as pb
-from handover.tools.procs import ManagedProcess
+from handover.tools.procs import ManagedProcess, handover_cmd
 from handover.transport.zenoh_config import ZenohSettings
 
 _start = pb._start_stage
@@ -21,7 +21,7 @@ def start(
 ) -> ManagedProcess:
     if name != "planner":
         return _start(name, z, logs, work_s, priority)
-    argv = pb.handover_cmd(
+    argv = handover_cmd(
         "run", name, *z.to_args(),
         "--set", f"realtime_priority={priority}", "--set", f"rate_hz={sys.argv[1]}",
     )  # fmt: skip
