@@ -17,6 +17,7 @@ import argparse
 from typing import Any
 
 import numpy as np
+from _instrument import keep_world  # this folder's shared hook
 
 from handover.bench import lockstep
 from handover.bench.runs import seed_for
@@ -24,7 +25,6 @@ from handover.k4abt import HAND_JOINTS
 from handover.perception import fusion as fusion_mod
 from handover.perception.fusion import FusionParams
 from handover.planning import strategy
-from handover.sim import world as sim_world
 from handover.sim.scenario import load_scenario
 
 SIDES = ("left", "right")
@@ -37,12 +37,7 @@ def main() -> None:
     ap.add_argument("reps", help="comma-separated repetitions of Table I (seed 0)")
     a = ap.parse_args()
     cur: dict[str, Any] = {}
-    world_init = sim_world.World.__init__
-
-    def keep_world(self: sim_world.World, *args: Any, **kw: Any) -> None:
-        world_init(self, *args, **kw)
-        cur["world"] = self
-
+    keep_world(cur)
     on_frame = fusion_mod.FusionEngine.on_frame
 
     def frame(self: fusion_mod.FusionEngine, f: Any, *args: Any, **kw: Any) -> Any:
@@ -82,7 +77,6 @@ def main() -> None:
             )
         return out
 
-    sim_world.World.__init__ = keep_world  # type: ignore[method-assign]
     fusion_mod.FusionEngine.on_frame = frame  # type: ignore[method-assign]
     strategy.HandoverPlanner.step = step  # type: ignore[method-assign]
     sc = load_scenario("default")

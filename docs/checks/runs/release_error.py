@@ -17,12 +17,12 @@ import argparse
 from typing import Any
 
 import numpy as np
+from _instrument import keep_world  # this folder's shared hook
 
 from handover.bench import lockstep
 from handover.bench.runs import seed_for
 from handover.perception.fusion import FusionParams
 from handover.planning import strategy
-from handover.sim import world as sim_world
 from handover.sim.scenario import load_scenario
 
 
@@ -34,12 +34,7 @@ def main() -> None:
     )
     a = ap.parse_args()
     cur: dict[str, Any] = {}
-    world_init = sim_world.World.__init__
-
-    def keep_world(self: sim_world.World, *args: Any, **kw: Any) -> None:
-        world_init(self, *args, **kw)
-        cur["world"] = self
-
+    keep_world(cur)
     planner_step = strategy.HandoverPlanner.step
 
     def step(self: strategy.HandoverPlanner, now_ns: int, *args: Any, **kw: Any) -> Any:
@@ -69,7 +64,6 @@ def main() -> None:
             }
         return out
 
-    sim_world.World.__init__ = keep_world  # type: ignore[method-assign]
     strategy.HandoverPlanner.step = step  # type: ignore[method-assign]
     sc = load_scenario("default")
     settings = lockstep.SimSettings(fusion=FusionParams(method=a.method))
