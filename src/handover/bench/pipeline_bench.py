@@ -128,10 +128,8 @@ class _Seen:
 def _priorities(realtime: bool) -> dict[str, int]:
     """Each process's SCHED_FIFO priority (0: ordinary). This process plays the sensors, so
     it takes theirs; a relay stands for the hops it replaces."""
-    if not realtime:
-        return dict.fromkeys(("router", "arm_ctrl", "fusion", "planner", "sensors", "relay"), 0)
     p = RECOMMENDED_PRIORITIES
-    return {
+    prio = {
         "router": p["router"],
         "arm_ctrl": p["arm_ctrl"],
         "fusion": p["fusion"],
@@ -139,6 +137,7 @@ def _priorities(realtime: bool) -> dict[str, int]:
         "sensors": p["kinect_top"],
         "relay": p["fusion"],
     }
+    return prio if realtime else dict.fromkeys(prio, 0)
 
 
 def _start_stage(
