@@ -469,6 +469,40 @@ def test_palm_mode_follows_the_hands_after_dwell(palm: str) -> None:
     assert modes[10] == (palm, palm) and modes[-1] == (palm, palm)
 
 
+def _tip_low(f: BodyFrame) -> BodyFrame:
+    """The frame with both hand tips LOW (the SDK's guess) and the rest as they were."""
+    from handover.k4abt import HAND_JOINTS
+
+    assert f.body is not None
+    conf = f.body.confidence.copy()
+    for side in ("left", "right"):
+        conf[HAND_JOINTS[side][3]] = 1
+    return f.model_copy(update={"body": f.body.model_copy(update={"confidence": conf})})
+
+
+@pytest.mark.parametrize("measured_only", [True, False])
+def test_a_palm_built_from_a_guessed_joint_does_not_vote(measured_only: bool) -> None:
+    from handover.perception.palm import PalmParams
+
+    palm = PalmParams(measured_joints_only=measured_only)
+    one = engine("weighted", ids=("top",), palm=palm)
+    two = engine("weighted", ids=("top", "bottom"), palm=palm)
+    for k in range(16):
+        t = T0 + k * H_NS
+        out1 = one.on_frame(_tip_low(frame("top", k, t, track(k), palm="down")), t + LAT)
+        two.on_frame(frame("top", k, t, track(k), palm="up"), t + LAT)
+        tb = t + H_NS // 2
+        out2 = two.on_frame(_tip_low(frame("bottom", k, tb, track(k), palm="down")), tb + LAT)
+    assert out1 is not None and out2 is not None
+    # the hand joint is measured, so the weights are the same either way
+    assert out1.left.weights[0] == pytest.approx(1.0) and out2.left.weights[1] == pytest.approx(1.0)
+    if measured_only:
+        assert out1.left.palm_mode == "unknown"  # no vote: nothing was measured to decide it
+        assert out2.left.palm_mode == "up"  # the measured view alone decides
+    else:
+        assert out1.left.palm_mode == "down"
+
+
 # -- construction errors --------------------------------------------------------------------------
 
 

@@ -81,6 +81,7 @@ from handover.perception.palm import (
     PalmState,
     agree_palm_modes,
     compute_palm_normal,
+    palm_joints_measured,
     update_palm_mode,
 )
 from handover.perception.refine import OnlineRefiner, Refinement, RefineParams
@@ -984,7 +985,12 @@ class FusionEngine:
                     pos = seen - applied_offset(st, i, t_s, self.params.align)
             if pos is not None and not c.occluded:
                 v.position_in_robot_m = pos
-                v.normal_in_robot = compute_palm_normal(joints, side)  # type: ignore[arg-type]
+                measured = levels is None or palm_joints_measured(levels, side)
+                v.normal_in_robot = (
+                    compute_palm_normal(joints, side)  # type: ignore[arg-type]
+                    if measured or not self.params.palm.measured_joints_only
+                    else None
+                )
                 v.calibration_cov_m2 = _calibration_cov_at(pos, f.promises)
             v.stamp_s = t_s
             v.weight = c.weight

@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
-from handover.k4abt import HAND_JOINTS
+from handover.k4abt import HAND_JOINTS, Confidence
 from handover.spatial import FloatArray, Side
 
 __all__ = [
@@ -29,6 +29,7 @@ __all__ = [
     "PalmState",
     "agree_palm_modes",
     "compute_palm_normal",
+    "palm_joints_measured",
     "update_palm_mode",
 ]
 
@@ -49,6 +50,16 @@ class PalmParams(BaseModel):
     #: Time constant of the average of the combined normal: two correlation times of the
     #: trackers' slow wander (0.5 s, the fitted sensor model). 0: no averaging.
     averaging_s: float = Field(default=1.0, ge=0.0)
+    #: A sensor votes only when the SDK measured all four joints the normal is built from
+    #: (confidence ≥ MEDIUM): a LOW joint is the tracker's guess, and a guessed hand tip or
+    #: thumb turns the normal however its guess drifts, while the hand joint, and so the
+    #: sensor's weight, stays good. False: every view with a weight votes (before stop 29).
+    measured_joints_only: bool = True
+
+
+def palm_joints_measured(levels: NDArray[np.integer], side: Side) -> bool:
+    """Whether the SDK measured (≥ MEDIUM) every joint :func:`compute_palm_normal` uses."""
+    return all(int(levels[j]) >= int(Confidence.MEDIUM) for j in HAND_JOINTS[side])
 
 
 def compute_palm_normal(joints_in_robot_m: FloatArray, side: Side) -> FloatArray | None:
