@@ -985,11 +985,13 @@ class FusionEngine:
                     pos = seen - applied_offset(st, i, t_s, self.params.align)
             if pos is not None and not c.occluded:
                 v.position_in_robot_m = pos
-                measured = levels is None or palm_joints_measured(levels, side)
+                votes = (
+                    not self.params.palm.measured_joints_only
+                    or levels is None
+                    or palm_joints_measured(levels, side)
+                )
                 v.normal_in_robot = (
-                    compute_palm_normal(joints, side)  # type: ignore[arg-type]
-                    if measured or not self.params.palm.measured_joints_only
-                    else None
+                    compute_palm_normal(joints, side) if votes else None  # type: ignore[arg-type]
                 )
                 v.calibration_cov_m2 = _calibration_cov_at(pos, f.promises)
             v.stamp_s = t_s
