@@ -58,19 +58,33 @@ class RealtimeError(RuntimeError):
     what to change."""
 
 
-def _thread_ids() -> list[int]:
+def _thread_ids(pid: int | None = None) -> list[int]:
+    """Every thread of ``pid`` (default: this process; without /proc, the calling thread)."""
+    task = Path(f"/proc/{pid if pid is not None else 'self'}/task")
     try:
-        return sorted(int(p.name) for p in Path("/proc/self/task").iterdir())
+        return sorted(int(p.name) for p in task.iterdir())
     except OSError:
-        return [0]  # no /proc: the calling thread only
+        if pid is not None:
+            raise
+        return [0]
+
+
+def _set_every_thread(policy: int, param: os.sched_param) -> int:
+    """``sched_setscheduler`` on every thread of this process; how many were set."""
+    done = 0
+    for tid in _thread_ids():
+        try:
+            os.sched_setscheduler(tid, policy, param)
+        except ProcessLookupError:
+            continue  # the thread ended meanwhile
+        done += 1
+    return done
 
 
 def thread_policies(pid: int | None = None) -> dict[int, tuple[int, int]]:
     """``{thread id: (policy, priority)}`` of every thread of ``pid`` (default: this process)."""
-    task = Path(f"/proc/{pid if pid is not None else 'self'}/task")
     out: dict[int, tuple[int, int]] = {}
-    for p in task.iterdir():
-        tid = int(p.name)
+    for tid in _thread_ids(pid):
         try:
             out[tid] = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
         except ProcessLookupError:
@@ -91,36 +105,24 @@ def apply_realtime_priority(priority: int) -> int:
         )
     if not hasattr(os, "sched_setscheduler"):
         raise RealtimeError("realtime priority needs Linux (SCHED_FIFO); set it to 0 here")
-    param = os.sched_param(priority)
-    done = 0
-    for tid in _thread_ids():
-        try:
-            os.sched_setscheduler(tid, os.SCHED_FIFO, param)
-        except ProcessLookupError:
-            continue  # the thread ended meanwhile
-        except PermissionError:
-            soft, _ = resource.getrlimit(resource.RLIMIT_RTPRIO)
-            raise RealtimeError(
-                f"realtime priority {priority} is not allowed for this process (its "
-                f"RLIMIT_RTPRIO is {soft} and it lacks CAP_SYS_NICE, or its cgroup has no "
-                f"real-time budget): grant it (systemd: LimitRTPRIO={priority} or more; a "
-                f"shell: ulimit -r {priority}, or /etc/security/limits.d), or set "
-                "realtime_priority = 0"
-            ) from None
-        done += 1
-    return done
+    try:
+        return _set_every_thread(os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        soft, _ = resource.getrlimit(resource.RLIMIT_RTPRIO)
+        raise RealtimeError(
+            f"realtime priority {priority} is not allowed for this process (its "
+            f"RLIMIT_RTPRIO is {soft} and it lacks CAP_SYS_NICE, or its cgroup has no "
+            f"real-time budget): grant it (systemd: LimitRTPRIO={priority} or more; a "
+            f"shell: ulimit -r {priority}, or /etc/security/limits.d), or set "
+            "realtime_priority = 0"
+        ) from None
 
 
 def restore_ordinary_scheduling() -> None:
     """Every thread of this process back to SCHED_OTHER (what a benchmark that raised its
     own priority does when it is done)."""
-    if not hasattr(os, "sched_setscheduler"):
-        return
-    for tid in _thread_ids():
-        try:
-            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
-        except ProcessLookupError:
-            continue
+    if hasattr(os, "sched_setscheduler"):
+        _set_every_thread(os.SCHED_OTHER, os.sched_param(0))
 
 
 @contextmanager
